@@ -1,0 +1,404 @@
+"""Integrate a batch of initial functions to their verdicts (sec:SimApproach, eq:hat_D_X_numerical).
+
+The driver owns time: it asks the controller for step sizes, the stepper for attempts, keeps
+each trajectory's dense past, samples it on the output grid t_k = k * output_step, computes
+r(t_k) = ||x_{t_k}||_X with the study's norm, and decides:
+
+- ``converged`` at the first t_k with r(t_k) < converged_below (the whole last delay-width
+  segment is small, not just x(t));
+- ``diverged`` as soon as an accepted step has |x_i| > diverged_above[i] or a non-finite value;
+- ``failed`` on a step-size underflow or the step limit (with the reason), never 'converged';
+- at t_end: ``escaped`` if r(t_end) >= escaped_above, else ``undecided`` (a trajectory that
+  shadows an unstable orbit is not evidence of non-convergence).
+
+Decided trajectories leave the batch at once. Time advances in chunks of output samples; after
+each chunk the samples and r of every row are handed to a sink (the HDF5 writer) and then
+forgotten, so memory does not grow with t_end. A trajectory's numbers depend only on its own
+initial function: rows never share step sizes, and nothing in a row's arithmetic depends on
+the batch size (test: tests/dde/test_solve.py::test_batch_invariance).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from roa_cli.dde.controller import Controller, propagated_breakpoints
+from roa_cli.dde.history import StepHistory, delayed_values
+from roa_cli.dde.initial import HistoryTable
+from roa_cli.dde.stepper import delayed_stack, rk_attempt
+from roa_cli.dde.tableau import TABLEAUS
+from roa_cli.errors import IntegrationError, InputError
+
+VERDICTS = ("converged", "diverged", "escaped", "undecided", "failed")
+#: verdicts that make a trajectory non-convergent for the bounds (sec:SimApproach)
+NON_CONVERGENT = ("diverged", "escaped")
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Solver settings (the study's ``solver:`` section, docs/study-format.md)."""
+
+    method: str = "rk45"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    t_end: float = 2000.0
+    converged_below: float = 1e-3
+    diverged_above: tuple[float, ...] = (1e3,)
+    escaped_above: float = 2.0
+    output_step: float = 0.05
+    h_fixed: float = 0.05
+    h_max: float | None = None
+    chunk_time: float = 5.0        # time between verdict checks and sink deliveries
+    max_steps: int = 50_000_000
+
+    @classmethod
+    def from_spec(cls, spec, **overrides) -> "SolveOptions":
+        fields = {k: getattr(spec, k) for k in ("method", "rtol", "atol", "t_end",
+                                                  "converged_below", "diverged_above",
+                                                  "escaped_above", "output_step", "h_fixed",
+                                                  "h_max") if hasattr(spec, k)}
+        fields.update(overrides)
+        return cls(**fields)
+
+    def samples(self) -> int:
+        """Number of output samples, t_0 = 0 .. t_end."""
+        n = self.t_end / self.output_step
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            raise InputError(f"t_end = {self.t_end} is not a multiple of output_step = "
+                             f"{self.output_step}", key="solver.t_end")
+        return int(round(n)) + 1
+
+
+@dataclass
+class Trajectory:
+    """One simulated trajectory: samples on the output grid up to its decision."""
+
+    id: int
+    t: np.ndarray            # (N,)
+    x: np.ndarray            # (N, n)
+    r: np.ndarray            # (N,) ||x_t||_X
+    verdict: str
+    t_decided: float
+    reason: str
+    steps: int
+    rejected: int
+
+    @property
+    def converged(self) -> bool:
+        return self.verdict == "converged"
+
+
+class Sink(Protocol):
+    """Receives results as they come (roa_cli.store writes them to HDF5)."""
+
+    def chunk(self, ids: np.ndarray, k0: int, counts: np.ndarray, x: np.ndarray,
+              r: np.ndarray) -> None:
+        """Samples k0 .. k0 + counts[i] - 1 of trajectories ``ids``: x (R, L, n), r (R, L)."""
+
+    def verdicts(self, ids: np.ndarray, verdicts: list[str], t_decided: np.ndarray,
+                 reasons: list[str], steps: np.ndarray, rejected: np.ndarray) -> None:
+        """Final verdicts of trajectories ``ids``."""
+
+
+class Collector:
+    """A sink that keeps everything in memory and builds :class:`Trajectory` objects."""
+
+    def __init__(self, n: int, dt: float):
+        self.n = n
+        self.dt = dt
+        self.parts: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = {}
+        self.done: dict[int, tuple] = {}
+
+    def chunk(self, ids, k0, counts, x, r):
+        for i, tid in enumerate(ids):
+            c = int(counts[i])
+            if c > 0:
+                self.parts.setdefault(int(tid), []).append((k0, x[i, :c].copy(), r[i, :c].copy()))
+
+    def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
+        for i, tid in enumerate(ids):
+            self.done[int(tid)] = (verdicts[i], float(t_decided[i]), reasons[i], int(steps[i]),
+                                   int(rejected[i]))
+
+    def trajectories(self) -> list[Trajectory]:
+        out = []
+        for tid in sorted(self.done):
+            parts = self.parts.get(tid, [])
+            x = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, self.n))
+            r = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
+            k0 = parts[0][0] if parts else 0
+            t = (k0 + np.arange(x.shape[0])) * self.dt
+            v, td, reason, steps, rej = self.done[tid]
+            out.append(Trajectory(tid, t, x, r, v, td, reason, steps, rej))
+        return out
+
+
+class _Batch:
+    """The active rows' state arrays; ``keep`` compacts them as rows are decided."""
+
+    names = ("ids", "t", "h", "y", "k1", "fresh", "bp", "next_k", "status", "t_stop", "steps",
+             "rejected", "reason_idx")
+
+    def keep(self, index):
+        for name in self.names:
+            setattr(self, name, getattr(self, name)[index])
+
+
+def integrate(system, table: HistoryTable, options: SolveOptions, norm,
+              sink: Sink | None = None, ids: np.ndarray | None = None,
+              progress=None) -> list[Trajectory] | None:
+    """Integrate every initial function of ``table`` under ``system`` to its verdict.
+
+    ``norm`` provides ``window(table)``, an object with ``push(rows, samples) -> r`` and
+    ``keep(index)`` (roa_cli.norms). ``ids`` name the trajectories for the sink (default
+    0..B-1). Without a sink the trajectories are returned; with one, None. ``progress``, if
+    given, is called as progress(decided_count, active_count, t_chunk_end).
+    """
+    tab = TABLEAUS.get(options.method)
+    if tab is None:
+        raise InputError(f"unknown method '{options.method}' (known: {', '.join(TABLEAUS)})",
+                         key="solver.method")
+    delays = tuple(float(d) for d in system.delays)
+    if not delays:
+        raise IntegrationError("the system has no delayed term; roa integrates DDEs")
+    if min(delays) <= 0 or not all(math.isfinite(d) for d in delays):
+        raise IntegrationError(f"every delay must be positive and finite for a simulation, got "
+                               f"{delays}")
+    tau_min, tau_max = min(delays), max(delays)
+    if table.tau_max < tau_max * (1 - 1e-12):
+        raise IntegrationError(f"initial functions cover [-{table.tau_max}, 0] but the largest "
+                               f"delay is {tau_max}")
+    n = system.n
+    B = table.batch
+    dt = options.output_step
+    n_samples = options.samples()
+    k_end = n_samples - 1
+    div = np.broadcast_to(np.asarray(options.diverged_above, dtype=float), (n,)).copy()
+    delta = options.converged_below
+    ctrl = Controller(options.rtol, options.atol, tab.error_order)
+    cap = tau_min if options.h_max is None else min(tau_min, options.h_max)
+    bps = propagated_breakpoints(table.breaks, delays, options.t_end)
+    ids_out = np.arange(B) if ids is None else np.asarray(ids)
+    collector = None
+    if sink is None:
+        collector = sink = Collector(n, dt)
+    window = norm.window(table)
+    rhs = system.rhs
+    reasons: list[str] = [""]
+
+    b = _Batch()
+    b.ids = np.arange(B)
+    b.t = np.zeros(B)
+    b.y = table.initial_state().astype(float).copy()
+    b.status = np.zeros(B, dtype=np.int8)        # 0 running, 1 diverged, 2 failed
+    b.t_stop = np.full(B, np.nan)
+    b.reason_idx = np.zeros(B, dtype=np.int64)
+    b.steps = np.zeros(B, dtype=np.int64)
+    b.rejected = np.zeros(B, dtype=np.int64)
+    b.bp = np.searchsorted(bps, 0.0, side="right")
+    b.bp = np.full(B, b.bp, dtype=np.int64)
+    b.next_k = np.ones(B, dtype=np.int64)
+    hist = StepHistory(B, n, tab.dense.shape[1])
+
+    def delayed(rows, s, from_left):
+        return delayed_values(hist, table, b.ids, rows, s, from_left)
+
+    all_rows = np.arange(B)
+    with np.errstate(all="ignore"):
+        b.k1 = rhs(b.y, delayed_stack(delayed, all_rows, b.t, delays, from_left=False))
+        b.fresh = np.ones(B, dtype=bool)
+        if tab.adaptive:
+            def rhs_at(h0):
+                y1 = b.y + h0[:, None] * b.k1
+                return rhs(y1, delayed_stack(delayed, all_rows, h0, delays, from_left=False))
+            b.h = ctrl.initial_step(b.y, b.k1, rhs_at, np.full(B, cap))
+        else:
+            b.h = np.full(B, min(options.h_fixed, cap))
+    # an initial state that is already beyond the thresholds diverges at t = 0
+    bad0 = ~np.all(np.isfinite(b.y), axis=1) | np.any(np.abs(b.y) > div, axis=1)
+    if np.any(bad0):
+        b.status[bad0] = 1
+        b.t_stop[bad0] = 0.0
+        reasons.append("initial state beyond diverged_above")
+        b.reason_idx[bad0] = len(reasons) - 1
+
+    L = max(1, int(round(options.chunk_time / dt)))
+    extra = int(math.ceil(cap / dt)) + 3
+    k0 = 0
+    buf = np.full((B, L + extra, n), np.nan)
+    buf[:, 0] = b.y
+    decided_total = 0
+    with np.errstate(all="ignore"):
+        while b.ids.size:
+            k_last = min(k0 + L - 1, k_end)
+            t_chunk = k_last * dt
+            _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps,
+                     cap, div, tau_max, options, reasons)
+            # every running row now has samples up to k_last
+            width = k_last - k0 + 1
+            valid = np.minimum(b.next_k - k0, width)          # samples present per row
+            samples = buf[:, :width]
+            r = window.push(samples, valid)
+            counts = valid.copy()
+            verdict = np.full(b.ids.size, "", dtype=object)
+            t_dec = np.full(b.ids.size, np.nan)
+            below = (r < delta) & (np.arange(width)[None, :] < valid[:, None])
+            first = np.where(below.any(axis=1), below.argmax(axis=1), -1)
+            conv = first >= 0
+            verdict[conv] = "converged"
+            t_dec[conv] = (k0 + first[conv]) * dt
+            counts[conv] = first[conv] + 1
+            for code, name in ((1, "diverged"), (2, "failed")):
+                m = (~conv) & (b.status == code)
+                verdict[m] = name
+                t_dec[m] = b.t_stop[m]
+            if k_last == k_end:
+                rest = (verdict == "")
+                r_end = r[np.arange(b.ids.size), np.maximum(valid - 1, 0)]
+                esc = rest & (r_end >= options.escaped_above)
+                verdict[esc] = "escaped"
+                verdict[rest & ~esc] = "undecided"
+                t_dec[rest] = options.t_end
+            sink.chunk(ids_out[b.ids], k0, counts, samples, r)
+            done = verdict != ""
+            if np.any(done):
+                why = []
+                for i in np.flatnonzero(done):
+                    v = verdict[i]
+                    if v == "converged":
+                        why.append(f"r(t) < converged_below = {delta:g} at t = {t_dec[i]:g}")
+                    elif v in ("diverged", "failed"):
+                        why.append(reasons[b.reason_idx[i]])
+                    elif v == "escaped":
+                        why.append(f"r(t_end) = {r_end[i]:.4g} >= escaped_above = "
+                                   f"{options.escaped_above:g}")
+                    else:
+                        why.append(f"converged_below <= r(t_end) = {r_end[i]:.4g} < "
+                                   f"escaped_above = {options.escaped_above:g}")
+                sink.verdicts(ids_out[b.ids[done]], list(verdict[done]), t_dec[done], why,
+                              b.steps[done], b.rejected[done])
+                decided_total += int(done.sum())
+                keep = np.flatnonzero(~done)
+                b.keep(keep)
+                hist.keep(keep)
+                window.keep(keep)
+                buf = buf[keep]
+            if progress is not None:
+                progress(decided_total, int(b.ids.size), t_chunk)
+            if not b.ids.size:
+                break
+            # carry samples beyond the chunk into the next buffer
+            nbuf = np.full((b.ids.size, L + extra, n), np.nan)
+            tail = buf[:, L:]
+            nbuf[:, :tail.shape[1]] = tail
+            buf = nbuf
+            k0 += L
+    return collector.trajectories() if collector is not None else None
+
+
+def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps, cap, div,
+             tau_max, options, reasons):
+    """Step every running row until it has passed t_chunk (or is decided)."""
+    eps = np.finfo(float).eps
+    while True:
+        run = np.flatnonzero((b.status == 0) & (b.t < t_chunk))
+        if run.size == 0:
+            return
+        t = b.t[run]
+        y = b.y[run]
+        h = np.minimum(b.h[run], cap)
+        bp_next = bps[np.minimum(b.bp[run], bps.size - 1)]
+        land = (t + 1.1 * h >= bp_next) & (bp_next - t <= cap)
+        h = np.where(land, bp_next - t, h)
+        # a fresh first stage after a breakpoint (FSAL is not valid across a jump)
+        k1 = b.k1[run]
+        stale = ~b.fresh[run]
+        if np.any(stale):
+            rows = run[stale]
+            k1[stale] = rhs(y[stale], delayed_stack(delayed, rows, t[stale], delays,
+                                                    from_left=False))
+        att = rk_attempt(tab, rhs, delays, delayed, run, t, h, y, k1)
+        finite = np.all(np.isfinite(att.y1), axis=1)
+        if tab.adaptive:
+            en = ctrl.error_norm(att.err, y, att.y1)
+            ok = (en <= 1.0) & finite
+            fac = ctrl.factor(np.where(finite, en, np.inf), ok)
+        else:
+            ok = np.ones(run.size, dtype=bool)
+            fac = np.ones(run.size)
+        # --- rejected rows
+        rej = ~ok
+        if np.any(rej):
+            rr = run[rej]
+            b.rejected[rr] += 1
+            newh = h[rej] * fac[rej]
+            b.h[rr] = newh
+            b.k1[rr] = k1[rej]
+            b.fresh[rr] = True
+            hmin = 16 * eps * np.maximum(np.abs(t[rej]), 1.0)
+            under = newh < hmin
+            for pos in np.flatnonzero(under):
+                reasons.append(f"step size underflow (h = {newh[pos]:.3g}) at t = "
+                               f"{t[rej][pos]:.6g}")
+                b.reason_idx[rr[pos]] = len(reasons) - 1
+                b.status[rr[pos]] = 2
+                b.t_stop[rr[pos]] = t[rej][pos]
+        if not np.any(ok):
+            continue
+        # --- accepted rows
+        acc = np.flatnonzero(ok)
+        ra = run[acc]
+        t0 = t[acc]
+        ha = h[acc]
+        t1 = np.where(land[acc], bp_next[acc], t0 + ha)
+        y1 = att.y1[acc]
+        coef = att.coef[acc]
+        hist.append(ra, t0, ha, coef, b.t, tau_max)
+        b.t[ra] = t1
+        b.y[ra] = y1
+        b.steps[ra] += 1
+        b.h[ra] = ha * fac[acc] if tab.adaptive else np.full(acc.size, options.h_fixed)
+        landed = land[acc]
+        b.bp[ra] += landed.astype(np.int64)
+        if tab.fsal:
+            b.k1[ra] = att.K[-1][acc]
+            b.fresh[ra] = ~landed
+        else:
+            b.fresh[ra] = False
+        # output samples k dt in (t0, t1]
+        k_hi = np.floor((t1 + 1e-9 * dt) / dt).astype(np.int64)
+        nk = np.maximum(k_hi - b.next_k[ra] + 1, 0)
+        if np.any(nk):
+            rep = np.repeat(np.arange(acc.size), nk)
+            offs = np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+            kk = b.next_k[ra][rep] + offs
+            sigma = (kk * dt - t0[rep]) / ha[rep]
+            c = coef[rep]
+            val = c[:, -1, :].copy()
+            for j in range(c.shape[1] - 2, -1, -1):
+                val *= sigma[:, None]
+                val += c[:, j, :]
+            col = kk - k0
+            buf[ra[rep], col] = val
+            b.next_k[ra] = k_hi + 1
+        # divergence and failure checks on the accepted state
+        bad = (~np.all(np.isfinite(y1), axis=1)) | np.any(np.abs(y1) > div, axis=1)
+        if np.any(bad):
+            for i in np.flatnonzero(bad):
+                j = int(np.argmax(np.where(np.isfinite(y1[i]), np.abs(y1[i]) / div, np.inf)))
+                reasons.append(f"|x[{j}]| = {abs(y1[i, j]):.4g} > diverged_above = {div[j]:g} "
+                               f"at t = {t1[i]:.6g}")
+                b.reason_idx[ra[i]] = len(reasons) - 1
+            b.status[ra[bad]] = 1
+            b.t_stop[ra[bad]] = t1[bad]
+        over = b.steps[ra] >= options.max_steps
+        if np.any(over):
+            for row in ra[over]:
+                reasons.append(f"step limit {options.max_steps} reached at t = {b.t[row]:.6g}")
+                b.reason_idx[row] = len(reasons) - 1
+            b.status[ra[over]] = 2
+            b.t_stop[ra[over]] = b.t[ra[over]]

@@ -1,0 +1,184 @@
+"""The batched integrator against exact solutions, and its verdict logic (sec:SimApproach)."""
+
+import numpy as np
+import pytest
+from numpy.polynomial import Polynomial as P
+
+from roa_cli.dde.initial import HistoryTable, constant_table
+from roa_cli.dde.solve import SolveOptions, integrate
+from roa_cli.errors import IntegrationError
+
+from .conftest import BruteNorm, HandSystem
+
+
+class NeverSmall:
+    """A norm window that never reports convergence (to integrate to t_end)."""
+
+    def window(self, table):
+        return self
+
+    def push(self, samples, valid):
+        return np.ones(samples.shape[:2])
+
+    def keep(self, index):
+        pass
+
+
+def method_of_steps(phi: P, phi0: float, t_end: int):
+    """Exact solution of x' = -x(t - 1) with x = phi on [-1, 0), x(0) = phi0: one polynomial
+    per unit interval."""
+    pieces, prev, x0 = [], phi, phi0
+    for k in range(t_end):
+        integ = (-prev(P([-1.0, 1.0]))).integ()
+        cur = integ - integ(float(k)) + x0
+        pieces.append(cur)
+        x0, prev = cur(k + 1.0), cur
+    return lambda t: np.array([pieces[min(int(s), t_end - 1)](s) for s in t])
+
+
+def tight(method, **kw):
+    base = dict(method=method, rtol=1e-10, atol=1e-12, t_end=6.0, output_step=0.05,
+                converged_below=1e-30, escaped_above=1e9)
+    base.update(kw)
+    return SolveOptions(**base)
+
+
+@pytest.mark.parametrize("method", ["rk45", "bs23"])
+def test_constant_history_matches_method_of_steps(method):
+    sys = HandSystem(lambda x, xd: -xd[0], [1.0])
+    tr = integrate(sys, constant_table(np.ones((1, 1)), 1.0), tight(method), NeverSmall())[0]
+    exact = method_of_steps(P([1.0]), 1.0, 6)(tr.t)
+    assert tr.t[-1] == pytest.approx(6.0)
+    assert np.max(np.abs(tr.x[:, 0] - exact)) < 1e-7
+    assert tr.verdict == "undecided"
+
+
+@pytest.mark.parametrize("method", ["rk45", "bs23"])
+def test_jump_history_uses_left_value(method):
+    """phi = at0(theta): 0 on [-1, 0), 1 at 0. Exact: 1 on [0, 1], 2 - t on [1, 2], ..."""
+    theta = np.array([-1.0, 0.0, 0.0])
+    values = np.zeros((1, 3, 1))
+    values[0, 2, 0] = 1.0
+    table = HistoryTable(theta, values, np.zeros_like(values), np.array([0.0]))
+    sys = HandSystem(lambda x, xd: -xd[0], [1.0])
+    tr = integrate(sys, table, tight(method), NeverSmall())[0]
+    exact = method_of_steps(P([0.0]), 1.0, 6)(tr.t)
+    assert np.max(np.abs(tr.x[:, 0] - exact)) < 1e-7
+    on01 = tr.t <= 1.0
+    assert np.allclose(tr.x[on01, 0], 1.0, atol=1e-12)
+    mid = (tr.t >= 1.0) & (tr.t <= 2.0)
+    assert np.allclose(tr.x[mid, 0], 2.0 - tr.t[mid], atol=1e-9)
+
+
+def test_rk4_observed_order_is_four():
+    sys = HandSystem(lambda x, xd: -xd[0] * (1.0 + 0.5 * np.sin(x)), [1.0])
+    ends = []
+    for h in (0.1, 0.05, 0.025, 0.0125):
+        opt = SolveOptions(method="rk4", h_fixed=h, t_end=6.0, output_step=0.05,
+                           converged_below=1e-30, escaped_above=1e9)
+        ends.append(integrate(sys, constant_table(np.ones((1, 1)), 1.0), opt, NeverSmall())[0]
+                    .x[-1, 0])
+    d = np.diff(ends)
+    orders = np.log2(d[:-1] / d[1:])
+    assert np.all(np.abs(orders - 4.0) < 0.15), orders
+
+
+def test_adaptive_methods_converge_with_tolerance():
+    """Nonlinear, two delays: rk45 and bs23 at tight tolerances agree; errors shrink with rtol."""
+    f = lambda x, xd: -0.5 * xd[0] - 0.3 * np.sin(xd[1]) - 0.1 * x ** 3
+    sys = HandSystem(f, [1.0, 2.5])
+    table = constant_table(np.array([[1.2]]), 2.5)
+    ref = integrate(sys, table, tight("rk45", rtol=1e-12, atol=1e-14, t_end=20.0),
+                    NeverSmall())[0]
+    errs = []
+    for rtol in (1e-5, 1e-7, 1e-9):
+        tr = integrate(sys, table, tight("rk45", rtol=rtol, atol=rtol * 1e-2, t_end=20.0),
+                       NeverSmall())[0]
+        errs.append(np.max(np.abs(tr.x - ref.x)))
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-7
+    bs = integrate(sys, table, tight("bs23", rtol=1e-10, atol=1e-12, t_end=20.0), NeverSmall())[0]
+    assert np.max(np.abs(bs.x - ref.x)) < 1e-7
+
+
+def test_batch_invariance():
+    """A trajectory alone and inside a batch of 500 others gives identical samples."""
+    f = lambda x, xd: np.stack([x[:, 1], -0.05 * x[:, 1] - 0.125 * xd[0][:, 1] + 0.5
+                                - np.sin(x[:, 0] + np.arcsin(0.5))], axis=1)
+    sys = HandSystem(f, [20.0], n=2)
+    rng = np.random.default_rng(1)
+    x0 = rng.uniform(-1, 1, size=(501, 2))
+    x0[0] = [0.3, -0.6]
+    opt = SolveOptions(t_end=100.0, diverged_above=(1e3,), converged_below=1e-3)
+    alone = integrate(sys, constant_table(x0[:1], 20.0), opt, NeverSmall())[0]
+    batch = integrate(sys, constant_table(x0, 20.0), opt, NeverSmall())
+    together = batch[0]
+    assert together.steps == alone.steps
+    np.testing.assert_array_equal(together.x, alone.x)
+    np.testing.assert_array_equal(together.t, alone.t)
+    # and a row's place in the batch does not matter either
+    perm = integrate(sys, constant_table(x0[::-1], 20.0), opt, NeverSmall())[-1]
+    np.testing.assert_array_equal(perm.x, alone.x)
+
+
+def test_verdicts_scalar_example_tau1():
+    """ex:scalarExample at tau = 1: phi = 1.0 converges, phi = 1.6 blows up in finite time."""
+    f = lambda x, xd: -x - xd[0] + x ** 3
+    sys = HandSystem(f, [1.0])
+    opt = SolveOptions(t_end=100.0, converged_below=1e-3, diverged_above=(1e3,))
+    trs = integrate(sys, constant_table(np.array([[1.0], [1.6]]), 1.0), opt,
+                    BruteNorm(0.05, 1.0))
+    assert trs[0].verdict == "converged"
+    assert trs[0].r[-1] < 1e-3 <= trs[0].r[-2]
+    assert trs[1].verdict == "diverged"
+    assert "diverged_above" in trs[1].reason
+    assert trs[1].t_decided < 10
+    assert trs[0].t_decided == pytest.approx(trs[0].t[-1])
+
+
+def test_escaped_and_undecided_at_t_end():
+    """x' = x(t - 1) (unstable): escaped past escaped_above; a tiny start stays undecided."""
+    sys = HandSystem(lambda x, xd: 0.05 * xd[0], [1.0])
+    opt = SolveOptions(t_end=10.0, converged_below=1e-12, escaped_above=1.0,
+                       diverged_above=(1e6,))
+    trs = integrate(sys, constant_table(np.array([[2.0], [1e-6]]), 1.0), opt, BruteNorm(0.05, 1.0))
+    assert [tr.verdict for tr in trs] == ["escaped", "undecided"]
+    assert trs[0].t_decided == 10.0
+
+
+def test_step_underflow_is_failed_not_converged():
+    """x' = -1 / x(t - 1) ... with a singular right-hand side the step size collapses."""
+    sys = HandSystem(lambda x, xd: 1.0 / (1.0 - x) ** 3 - 0.0 * xd[0], [1.0])
+    opt = SolveOptions(t_end=10.0, diverged_above=(1e300,), converged_below=1e-30)
+    tr = integrate(sys, constant_table(np.array([[0.0]]), 1.0), opt, NeverSmall())[0]
+    assert tr.verdict in ("failed", "diverged")
+    assert tr.verdict != "converged"
+    assert tr.reason
+
+
+def test_zero_delay_refused():
+    sys = HandSystem(lambda x, xd: -x, [0.0])
+    with pytest.raises(IntegrationError, match="positive"):
+        integrate(sys, constant_table(np.ones((1, 1)), 1.0), SolveOptions(t_end=1.0),
+                  NeverSmall())
+
+
+def test_memory_does_not_grow_with_t_end():
+    """The step history keeps only about one delay window of records."""
+    import roa_cli.dde.solve as solve
+
+    sys = HandSystem(lambda x, xd: -0.5 * xd[0] + 0.0 * x, [1.0])
+    seen = {}
+    orig = solve.StepHistory.append
+
+    def spy(self, *a, **k):
+        orig(self, *a, **k)
+        seen["cap"] = max(seen.get("cap", 0), self.capacity)
+
+    solve.StepHistory.append = spy
+    try:
+        integrate(sys, constant_table(np.ones((1, 1)), 1.0),
+                  SolveOptions(t_end=400.0, converged_below=1e-30), NeverSmall())
+    finally:
+        solve.StepHistory.append = orig
+    assert seen["cap"] <= 128
