@@ -111,8 +111,10 @@ def constant_table(x0: np.ndarray, tau_max: float) -> HistoryTable:
 def sampled_table(theta: np.ndarray, values: np.ndarray,
                   slopes: np.ndarray | None = None,
                   breaks: np.ndarray | None = None) -> HistoryTable:
-    """A table from samples (a tabulated secondary function): slopes by finite differences
-    within each continuous piece when not given (second order, one-sided at piece ends)."""
+    """A table from samples (a tabulated secondary function): slopes, when not given, from a
+    not-a-knot cubic spline through each continuous piece (fourth-order accurate)."""
+    from scipy.interpolate import CubicSpline
+
     theta = np.asarray(theta, dtype=float)
     values = np.asarray(values, dtype=float)
     if slopes is None:
@@ -121,9 +123,11 @@ def sampled_table(theta: np.ndarray, values: np.ndarray,
         starts = np.concatenate(([0], seg))
         ends = np.concatenate((seg, [theta.size]))
         for a, b in zip(starts, ends):
-            if b - a >= 2:
-                slopes[:, a:b] = np.gradient(values[:, a:b], theta[a:b], axis=1,
-                                             edge_order=2 if b - a > 2 else 1)
+            if b - a >= 4:
+                spline = CubicSpline(theta[a:b], values[:, a:b], axis=1)
+                slopes[:, a:b] = spline(theta[a:b], 1)
+            elif b - a >= 2:
+                slopes[:, a:b] = np.gradient(values[:, a:b], theta[a:b], axis=1)
     if breaks is None:
         breaks = np.unique(np.concatenate((theta[1:][np.diff(theta) == 0], [0.0])))
     return HistoryTable(theta, values, np.asarray(slopes, dtype=float), np.asarray(breaks))
