@@ -7,7 +7,7 @@ Expressions are already parsed into :mod:`roa_cli.expr.nodes` trees.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Mapping, Optional
 
 from roa_cli.expr.nodes import Node
 
@@ -24,6 +24,7 @@ class SystemSpec:
     rhs: tuple[Node, ...]                     # one per state, in state order
     rhs_text: tuple[str, ...]                 # the study text of each rhs (for messages)
     equilibrium: Optional[tuple[float, ...]] = None
+    constants_text: tuple[str, ...] = ()      # the study text of each constant, in order
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,15 @@ class BasisSpec:
     kind: str                      # legendre | bernstein | trigonometric
     degree: int
     components: tuple[str, ...]
+
+    def size(self) -> int:
+        """Basis functions per component: degree + 1 (legendre, bernstein), or
+        2 degree + 1 (trigonometric: 1, cos(k w theta), sin(k w theta), k = 1..degree)."""
+        return 2 * self.degree + 1 if self.kind == "trigonometric" else self.degree + 1
+
+    def param_names(self) -> tuple[str, ...]:
+        """The generated coefficient names ``<state>_<i>``, i = 0..size()-1, component-major."""
+        return tuple(f"{c}_{i}" for c in self.components for i in range(self.size()))
 
 
 @dataclass(frozen=True)
@@ -80,6 +90,7 @@ class ScanSpec:
     samples: int = 10000
     seed: int = 0
     odd: bool = False
+    batch: int = 2048                  # grid/random: initial functions per engine batch
 
 
 @dataclass(frozen=True)
@@ -135,6 +146,19 @@ class Study:
     source_path: Optional[str] = None
     source_text: Optional[str] = None
     format: str = FORMAT
+    #: the top-level sections present in the file, in file order (``require`` checks these)
+    sections: tuple[str, ...] = ()
+    #: key path (``solver.rtol``, ``families[1].phi.x2``) -> 1-based line in the file
+    lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def where(self, key: str) -> dict:
+        """``file``/``line``/``key`` for an InputError about ``key`` (line of the nearest
+        enclosing key that is in the file)."""
+        probe = key
+        while probe and probe not in self.lines:
+            cut = max(probe.rfind("."), probe.rfind("["))
+            probe = probe[:cut] if cut > 0 else ""
+        return {"file": self.source_path, "line": self.lines.get(probe), "key": key}
 
     def family(self, name: str) -> FamilySpec:
         for fam in self.families:
