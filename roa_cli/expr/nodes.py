@@ -128,3 +128,29 @@ def to_text(node: Node) -> str:
     if isinstance(node, Delayed):
         return f"{node.state}(t - {to_text(node.delay)})"
     raise TypeError(f"not an expression node: {node!r}")
+
+
+def substitute(node: Node, mapping: "dict[Node, Node]") -> Node:
+    """The tree with every subtree found in ``mapping`` replaced (outermost match wins)."""
+    memo: dict[Node, Node] = {}
+
+    def sub(n: Node) -> Node:
+        if n in mapping:
+            return mapping[n]
+        hit = memo.get(n)
+        if hit is not None:
+            return hit
+        if isinstance(n, Neg):
+            out: Node = Neg(sub(n.arg))
+        elif isinstance(n, Bin):
+            out = Bin(n.op, sub(n.left), sub(n.right))
+        elif isinstance(n, Call):
+            out = Call(n.func, tuple(sub(a) for a in n.args))
+        elif isinstance(n, Delayed):
+            out = Delayed(n.state, sub(n.delay))
+        else:
+            out = n
+        memo[n] = out
+        return out
+
+    return sub(node)

@@ -23,7 +23,7 @@ from roa_cli.expr.nodes import (FUNCTIONS, NAMED_CONSTANTS, Bin, Call, Delayed, 
 #: longest accepted expression text (characters)
 MAX_LENGTH = 4000
 #: deepest accepted expression tree
-MAX_DEPTH = 60
+MAX_DEPTH = 100
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,8 @@ class _Builder:
                 part = ast.get_source_segment(self.src, node)
             except Exception:  # pragma: no cover - positions missing on synthetic nodes
                 part = None
-        return ExpressionError(message, expression=self.src, part=part, **self.where)
+        return ExpressionError(message, expression=_clip(self.src), part=_clip(part),
+                               **self.where)
 
     def build(self, node: ast.AST, depth: int) -> Node:
         if depth > MAX_DEPTH:
@@ -110,6 +111,8 @@ class _Builder:
                                 node)
             if isinstance(value, int) and abs(value) > 2 ** 63:
                 raise self.fail("integer literal too large", node)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise self.fail("number literal is not finite", node)
             return Num(float(value))
         if isinstance(node, ast.Name):
             return self.name(node)
@@ -240,7 +243,7 @@ def constant_value(node: Node) -> float | None:
             return a * b
         if node.op == "/":
             return a / b
-        if a != 0 and abs(b) * math.log(abs(a)) > 709:
+        if a != 0 and b * math.log(abs(a)) > 709:   # (tiny results underflow harmlessly)
             raise OverflowError("power overflows")
         return math.pow(a, b)
     if isinstance(node, Call):
@@ -249,6 +252,16 @@ def constant_value(node: Node) -> float | None:
             return None
         return float(_FOLD[node.func](*args))
     return None
+
+
+#: longest expression (or part) quoted in a message
+MAX_QUOTE = 120
+
+
+def _clip(text: str | None) -> str | None:
+    if text is None or len(text) <= MAX_QUOTE:
+        return text
+    return text[:MAX_QUOTE] + "..."
 
 
 def suggestion(word: str, candidates: list[str] | tuple[str, ...]) -> str:
