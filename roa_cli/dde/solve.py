@@ -20,6 +20,7 @@ the batch size (test: tests/dde/test_solve.py::test_batch_invariance).
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -137,6 +138,26 @@ class Collector:
         return out
 
 
+class _SlidingWindow:
+    """The engine's view of a roa_cli.norms.Norm: r(t_k) chunk by chunk, rows dropped as decided."""
+
+    def __init__(self, norm, table: HistoryTable, dt: float):
+        self.state = norm.sliding_state(norm.initial_window(table, dt))
+
+    def push(self, samples: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        return self.state.push(samples)
+
+    def keep(self, index: np.ndarray) -> None:
+        self.state = self.state.rows(index)
+
+
+def norm_window(norm, table: HistoryTable, dt: float):
+    """A window object (push/keep) for a norm; objects with their own ``window`` are used as is."""
+    if hasattr(norm, "window"):
+        return norm.window(table)
+    return _SlidingWindow(norm, table, dt)
+
+
 class _Batch:
     """The active rows' state arrays; ``keep`` compacts them as rows are decided."""
 
@@ -150,13 +171,14 @@ class _Batch:
 
 def integrate(system, table: HistoryTable, options: SolveOptions, norm,
               sink: Sink | None = None, ids: np.ndarray | None = None,
-              progress=None) -> list[Trajectory] | None:
+              progress=None, backend: str | None = None) -> list[Trajectory] | None:
     """Integrate every initial function of ``table`` under ``system`` to its verdict.
 
-    ``norm`` provides ``window(table)``, an object with ``push(rows, samples) -> r`` and
-    ``keep(index)`` (roa_cli.norms). ``ids`` name the trajectories for the sink (default
+    ``norm`` is a roa_cli.norms.Norm (r(t) by its sliding window; or any object whose
+    ``window(table)`` has ``push(samples, valid) -> r`` and ``keep(index)``). ``ids`` name the trajectories for the sink (default
     0..B-1). Without a sink the trajectories are returned; with one, None. ``progress``, if
-    given, is called as progress(decided_count, active_count, t_chunk_end).
+    given, is called as progress(decided_count, active_count, t_chunk_end). ``backend``:
+    "numba" | "numpy" | None (numba where available, see :func:`select_advance`).
     """
     tab = TABLEAUS.get(options.method)
     if tab is None:
@@ -186,8 +208,9 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     collector = None
     if sink is None:
         collector = sink = Collector(n, dt)
-    window = norm.window(table)
+    window = norm_window(norm, table, dt)
     rhs = system.rhs
+    advance = select_advance(backend, system, table, tab)
     reasons: list[str] = [""]
 
     b = _Batch()
@@ -236,7 +259,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
         while b.ids.size:
             k_last = min(k0 + L - 1, k_end)
             t_chunk = k_last * dt
-            _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps,
+            advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps,
                      cap, div, tau_max, options, reasons)
             # every running row now has samples up to k_last
             width = k_last - k0 + 1
@@ -298,6 +321,31 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
             buf = nbuf
             k0 += L
     return collector.trajectories() if collector is not None else None
+
+
+BACKENDS = ("numba", "numpy")
+
+
+def select_advance(backend: str | None, system, table: HistoryTable, tab):
+    """The inner loop for a backend: ``_advance`` (numpy, the reference) or the numba kernel
+    (roa_cli.dde.kernel, same call signature). None: numba when it is importable and the system
+    has ``numba_rhs``, else numpy (logged)."""
+    if backend is not None and backend not in BACKENDS:
+        raise InputError(f"unknown backend '{backend}' (known: {', '.join(BACKENDS)})",
+                         key="solver.backend")
+    if backend == "numpy":
+        return _advance
+    try:
+        from roa_cli.dde.kernel import HAVE_NUMBA, NumbaAdvance
+    except ImportError:
+        HAVE_NUMBA = False
+    usable = HAVE_NUMBA and hasattr(system, "numba_rhs")
+    if not usable:
+        if backend == "numba":
+            raise IntegrationError("the numba backend needs numba and a system with numba_rhs()")
+        logging.getLogger(__name__).info("numba backend not available: using numpy")
+        return _advance
+    return NumbaAdvance(system, table, tab)
 
 
 def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps, cap, div,

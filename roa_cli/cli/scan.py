@@ -1,0 +1,77 @@
+"""``roa scan STUDY -o RUN.h5``: the primary sweep (sec:primary) and R_hat (def:hat_R_X)."""
+
+from __future__ import annotations
+
+import click
+
+from roa_cli.cli.errors import emit_json, handle_errors, set_kept
+from roa_cli.cli.options import (families_option, json_option, output_option, study_argument,
+                                 verbose_option)
+from roa_cli.cli.progress import RoundProgress
+
+
+def _fmt(v) -> str:
+    return "null (none found)" if v is None else f"{v:.4f}"
+
+
+@click.command()
+@study_argument
+@output_option
+@families_option
+@click.option("--rays", type=click.IntRange(min=1), default=None,
+              help="Rays of the star scheme (default: the study's scan.rays).")
+@click.option("--scheme", type=click.Choice(["star", "grid", "random"]), default=None,
+              help="Override the study's scan.scheme.")
+@click.option("--refine", is_flag=True,
+              help="Star: a finer modulus step below each crossing and finer rays around the "
+                   "best ones; reports how much each bound went down.")
+@click.option("--lookahead", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Star: moduli per ray and round (more parallel work, more simulations).")
+@click.option("--count-undecided", is_flag=True,
+              help="The paper's plain rule: count trajectories still above converged_below at "
+                   "t_end as non-convergent (default: only 'diverged' and 'escaped').")
+@click.option("--float32", is_flag=True, help="Store trajectory samples as float32.")
+@click.option("--t-end", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Override solver.t_end.")
+@click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
+              help="Integration backend (default: numba when installed).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@json_option
+@verbose_option
+@handle_errors
+def scan(study, output, families, rays, scheme, refine, lookahead, count_undecided, float32,
+         t_end, backend, quiet, as_json):
+    """Simulate the study's primary families; store every trajectory; print R_hat."""
+    from roa_cli.scan.run import run_scan
+    from roa_cli.study.load import load_study
+
+    st = load_study(study)
+    set_kept(f"{output} keeps every finished round")
+    overrides = {"t_end": t_end} if t_end else None
+    bar = RoundProgress("scan", disable=True if quiet else None)
+    try:
+        res = run_scan(st, output, families=families, rays=rays, scheme=scheme, refine=refine,
+                       lookahead=lookahead, count_undecided=count_undecided, float32=float32,
+                       backend=backend, solver_overrides=overrides, progress=bar)
+    finally:
+        bar.close()
+    out = res.to_json()
+    if as_json:
+        emit_json(out)
+        return
+    click.echo(f"{st.name}: {res.scheme} scan, {res.trajectories} trajectories in "
+               f"{res.rounds} rounds, {res.wall:.1f} s -> {output}")
+    click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}")
+    for b in res.bounds:
+        p = "" if b.p is None else "(" + ", ".join(f"{v:.4f}" for v in b.p) + ")"
+        click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}")
+    best = res.best
+    click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"
+               + ("" if best is None else f"  (family {best.family})"))
+    for name, r in res.refine.items():
+        if r["lowered_by"] is not None:
+            click.echo(f"refinement lowered {name} by {r['lowered_by']:.4f} "
+                       f"({_fmt(r['before'])} -> {_fmt(r['after'])})")
+    for name, bs in res.extra.get("basin_stability", {}).items():
+        click.echo(f"basin stability {name}: {bs['fraction']:.4f} "
+                   f"(95% CI {bs['ci95'][0]:.4f}..{bs['ci95'][1]:.4f}, {bs['samples']} samples)")

@@ -1,0 +1,344 @@
+"""`roa scan`: simulate primary families round by round and keep every trajectory (sec:primary).
+
+One round = one engine batch holding the requests of every family (their initial-function
+tables merged losslessly). After each round the trajectories are flushed to RUN.h5, the
+per-ray boundaries and the bounds are rewritten, so an interrupted scan keeps every finished
+round. Bounds are always recomputed from all stored trajectories of a family (a re-run onto
+the same file adds to them).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from roa_cli.dde.initial import merge_tables
+from roa_cli.dde.solve import SolveOptions, integrate
+from roa_cli.errors import InputError, StudyError
+from roa_cli.scan import scheme as schemes
+from roa_cli.scan.bounds import FamilyBound, counted_verdicts, family_bound, overall
+from roa_cli.store.runfile import open_run
+from roa_cli.store.trajectories import TrajectorySet, read_index
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ScanContext:
+    """What a scan needs, built once from the study."""
+
+    study: object
+    system: object
+    norm: object
+    families: list            # Family objects (roa_cli.families)
+    specs: list               # their FamilySpec
+    options: SolveOptions
+
+    @classmethod
+    def build(cls, study, family_names=None, solver_overrides=None) -> "ScanContext":
+        from roa_cli.families import make_family
+        from roa_cli.norms import make_norm
+        from roa_cli.system import compile_system
+
+        if not study.families:
+            raise StudyError("the study has no 'families' section; roa scan needs one",
+                             file=study.source_path, key="families")
+        names = [f.name for f in study.families]
+        if family_names:
+            unknown = [n for n in family_names if n not in names]
+            if unknown:
+                from roa_cli.expr.parse import suggestion
+
+                raise InputError(f"unknown family '{unknown[0]}'{suggestion(unknown[0], names)}"
+                                 f" (the study has: {', '.join(names)})", key="--families")
+            specs = [f for f in study.families if f.name in family_names]
+        else:
+            specs = list(study.families)
+        system = compile_system(study.system)
+        norm = make_norm(study.norm, study.system.states, system.tau_max)
+        fams = [make_family(spec, system) for spec in specs]
+        options = SolveOptions.from_spec(study.solver, **(solver_overrides or {}))
+        return cls(study, system, norm, fams, specs, options)
+
+
+@dataclass
+class ScanResult:
+    bounds: list[FamilyBound]
+    best: FamilyBound | None
+    rounds: int
+    trajectories: int
+    wall: float
+    refine: dict = field(default_factory=dict)
+    scheme: str = "star"
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "R_hat": None if self.best is None else self.best.R_hat,
+            "argmin_family": None if self.best is None else self.best.family,
+            "families": {b.family: b.to_json() for b in self.bounds},
+            "scheme": self.scheme,
+            "rounds": self.rounds,
+            "trajectories": self.trajectories,
+            "wall_seconds": round(self.wall, 3),
+            "refine": self.refine,
+            **self.extra,
+        }
+
+
+class _Dispatch:
+    """Routes engine sink calls of a merged batch to the trajectory set of each family."""
+
+    def __init__(self, sets, owner):
+        self.sets = sets
+        self.owner = owner        # batch id -> family index
+
+    def chunk(self, ids, k0, counts, x, r):
+        fam = self.owner[ids]
+        for k in np.unique(fam):
+            m = fam == k
+            self.sets[k].chunk(ids[m], k0, counts[m], x[m], r[m])
+
+    def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
+        fam = self.owner[ids]
+        verdicts = np.asarray(verdicts, dtype=object)
+        reasons = np.asarray(reasons, dtype=object)
+        for k in np.unique(fam):
+            m = fam == k
+            self.sets[k].verdicts(ids[m], list(verdicts[m]), t_decided[m], list(reasons[m]),
+                                  steps[m], rejected[m])
+
+
+class Scanner:
+    """Runs schemes against an open run file."""
+
+    def __init__(self, ctx: ScanContext, f, float32=False, count_undecided=False,
+                 backend=None, progress=None):
+        self.ctx = ctx
+        self.f = f
+        self.count_undecided = count_undecided
+        self.backend = backend
+        self.progress = progress
+        g = f.require_group("scan")
+        g.attrs["description"] = "primary initial functions (sec:primary) and their trajectories"
+        self.group = g
+        st = ctx.system.states
+        self.sets = [TrajectorySet(g.require_group(spec.name), ctx.system.n, len(fam.params),
+                                   ctx.options.output_step, float32, st, fam.params)
+                     for spec, fam in zip(ctx.specs, ctx.families)]
+        for spec, s in zip(ctx.specs, self.sets):
+            s.g.attrs["phi"] = [str(t) for t in (spec.phi_text or ())]
+            s.g.attrs["kind"] = "basis" if spec.basis is not None else "expression"
+        self.next_id = 0
+        self.rounds = 0
+        self.simulated = 0
+
+    # -- one batch --------------------------------------------------------------------------
+    def run_round(self, requests: list[schemes.Request], pass_id: int) -> np.ndarray:
+        """Simulate the requests; returns a non-convergent flag per request (counted verdicts)."""
+        ctx = self.ctx
+        if not requests:
+            return np.zeros(0, dtype=bool)
+        fam_idx = np.array([r.family for r in requests])
+        tables, order, norms = [], [], np.empty(len(requests))
+        for k in np.unique(fam_idx):
+            pos = np.flatnonzero(fam_idx == k)
+            P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
+            tables.append(ctx.families[k].table(P))
+            norms[pos] = ctx.families[k].norms(P, ctx.norm)
+            order.append(pos)
+        order = np.concatenate(order)
+        table = merge_tables(tables)
+        ids = self.next_id + np.arange(len(requests))
+        self.next_id += len(requests)
+        owner = np.full(self.next_id, -1)
+        owner[ids] = fam_idx[order]
+        for k in np.unique(fam_idx):
+            m = fam_idx[order] == k
+            reqs = [requests[i] for i in order[m]]
+            self.sets[k].expect(ids[m], [r.p for r in reqs], norms[order[m]],
+                                np.full(m.sum(), pass_id), [r.ray for r in reqs],
+                                np.full(m.sum(), self.rounds), [r.modulus for r in reqs])
+        sink = _Dispatch(self.sets, owner)
+        kwargs = {} if self.backend is None else {"backend": self.backend}
+        integrate(ctx.system, table, ctx.options, ctx.norm, sink=sink, ids=ids,
+                  progress=self.progress, **kwargs)
+        counted = counted_verdicts(self.count_undecided)
+        flags = np.zeros(len(requests), dtype=bool)
+        for j, req_pos in enumerate(order):
+            verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
+            flags[req_pos] = verdict in counted
+        for s in self.sets:
+            s.flush()
+        self.rounds += 1
+        self.simulated += len(requests)
+        self.group.attrs["rounds_completed"] = self.rounds
+        return flags
+
+    def run_scheme(self, sch, pass_id: int, label: str) -> None:
+        while True:
+            reqs = sch.next_round()
+            if not reqs:
+                break
+            flags = self.run_round(reqs, pass_id)
+            sch.update(reqs, flags)
+            self.write_rays(sch, pass_id, label)
+            self.write_bounds()
+
+    # -- results -----------------------------------------------------------------------------
+    def write_rays(self, sch, pass_id: int, label: str) -> None:
+        rays = sch.boundaries()
+        if not rays:
+            return
+        for k, s in enumerate(self.sets):
+            mine = [r for r in rays if r["family"] == k]
+            if not mine:
+                continue
+            g = s.g.require_group("rays")
+            name = f"pass{pass_id}"
+            if name in g:
+                del g[name]
+            rg = g.create_group(name)
+            rg.attrs["label"] = label
+            rg.create_dataset("direction", data=np.array([r["direction"] for r in mine]))
+            rg.create_dataset("ray", data=np.array([r["ray"] for r in mine]))
+            lo = rg.create_dataset("last_convergent", data=np.array([r["lo"] for r in mine]))
+            hi = rg.create_dataset("first_nonconvergent", data=np.array([r["hi"] for r in mine]))
+            lo.attrs["unit"] = hi.attrs["unit"] = "modulus |p| along the ray"
+            hi.attrs["description"] = "NaN: convergent up to radius[1]"
+
+    def bounds(self, passes=None) -> list[FamilyBound]:
+        out = []
+        for spec, s in zip(self.ctx.specs, self.sets):
+            idx = read_index(s.g)
+            mask = None if passes is None else np.isin(idx.pass_, passes)
+            out.append(family_bound(spec.name, idx.p, idx.norm, idx.verdict,
+                                    self.count_undecided, mask))
+        return out
+
+    def write_bounds(self) -> list[FamilyBound]:
+        bounds = self.bounds()
+        for b, s in zip(bounds, self.sets):
+            s.g.attrs["R_hat"] = np.nan if b.R_hat is None else b.R_hat
+            s.g.attrs["R_hat_argmin_p"] = [] if b.p is None else b.p
+            s.g.attrs["R_hat_argmin_trajectory"] = -1 if b.row is None else b.row
+        best = overall(bounds)
+        self.group.attrs["R_hat"] = np.nan if best is None else best.R_hat
+        self.group.attrs["R_hat_family"] = "" if best is None else best.family
+        self.group.attrs["count_undecided"] = self.count_undecided
+        self.group.attrs["R_hat_description"] = (
+            "min norm of simulated non-convergent primary functions (def:hat_R_X); NaN: none "
+            "found; verdicts counted: " + ", ".join(counted_verdicts(self.count_undecided)))
+        self.f.flush()
+        return bounds
+
+
+def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False,
+             lookahead=1, count_undecided=False, float32=False, backend=None,
+             solver_overrides=None, progress=None, grid=None) -> ScanResult:
+    """Run the study's scan into ``path`` (created or added to)."""
+    if study.scan is None:
+        raise StudyError("the study has no 'scan' section; roa scan needs one",
+                         file=study.source_path, key="scan")
+    ctx = ScanContext.build(study, families, solver_overrides)
+    spec = study.scan
+    kind = scheme or spec.scheme
+    t0 = time.perf_counter()
+    with open_run(path, study) as f:
+        sc = Scanner(ctx, f, float32, count_undecided, backend, progress)
+        passes = f["scan"].attrs.get("passes", 0)
+        m = [len(fam.params) for fam in ctx.families]
+        nrays = int(rays or spec.rays)
+        refine_report = {}
+        extra = {}
+        if kind == "star":
+            sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
+                                     spec.odd, lookahead, spec.seed)
+            sc.run_scheme(sch, passes, "star")
+            main_bounds = sc.bounds()
+            if refine:
+                refine_report = _refine(sc, sch, spec, passes, lookahead, main_bounds)
+            passes += 2 if refine else 1
+        elif kind == "grid":
+            g = grid or spec.grid
+            if not g:
+                raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
+                                 file=study.source_path, key="scan.grid")
+            pts = []
+            for k, fam in enumerate(ctx.families):
+                for p in schemes.grid_points(g, fam.params):
+                    pts.append((k, p))
+            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "grid")
+            passes += 1
+        elif kind == "random":
+            pts = []
+            for k, fam in enumerate(ctx.families):
+                P = schemes.ball_points(len(fam.params), spec.samples, spec.radius[1],
+                                        spec.seed + k)
+                pts.extend((k, p) for p in P)
+            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "random")
+            extra["basin_stability"] = _basin_stability(sc, passes, spec.radius[1])
+            passes += 1
+        else:
+            raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
+        f["scan"].attrs["passes"] = passes
+        bounds = sc.write_bounds()
+        res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
+                         time.perf_counter() - t0, refine_report, kind, extra)
+        f["scan"].attrs["last_wall_seconds"] = res.wall
+    return res
+
+
+def _refine(sc: Scanner, main, spec, pass_id, lookahead, before) -> dict:
+    """The refinement pass (the swing basin is far from star-shaped): a finer modulus step
+    below each ray's crossing, and finer rays around each family's best rays."""
+    fine_step = spec.step / 5.0
+    rays = main.boundaries()
+    dirs, tops = [], []
+    nfam = len(sc.ctx.families)
+    for k in range(nfam):
+        mine = [r for r in rays if r["family"] == k]
+        d = np.array([r["direction"] for r in mine])
+        hi = np.array([r["hi"] for r in mine])
+        lo = np.array([r["lo"] for r in mine])
+        # new rays around the three best rays of the family
+        finite = np.flatnonzero(np.isfinite(hi))
+        best = finite[np.argsort(hi[finite])[:3]] if finite.size else []
+        extra = schemes.refinement_rays(d, best) if d.size else np.zeros((0, d.shape[1]))
+        dirs.append(np.concatenate([d, extra]) if extra.size else d)
+        # the old rays march finely up to their last convergent modulus; new ones all the way
+        tops.append(np.concatenate([np.where(np.isfinite(hi), lo, spec.radius[1]),
+                                    np.full(len(extra), spec.radius[1])]))
+    fine = schemes.StarScheme([len(f.params) for f in sc.ctx.families], 0, spec.radius,
+                              fine_step, spec.tolerance, spec.odd, lookahead, spec.seed,
+                              ray_directions=dirs, ray_tops=tops)
+    sc.run_scheme(fine, pass_id + 1, "refine")
+    after = sc.bounds()
+    out = {}
+    for b0, b1 in zip(before, after):
+        low = None
+        if b0.R_hat is not None and b1.R_hat is not None:
+            low = b0.R_hat - b1.R_hat
+        out[b0.family] = {"before": b0.R_hat, "after": b1.R_hat, "lowered_by": low,
+                          "fine_step": fine_step}
+    return out
+
+
+def _basin_stability(sc: Scanner, pass_id: int, radius: float) -> dict:
+    from scipy.stats import binomtest
+
+    out = {}
+    for spec, s in zip(sc.ctx.specs, sc.sets):
+        idx = read_index(s.g)
+        sel = idx.pass_ == pass_id
+        n = int(sel.sum())
+        k = int(np.sum(idx.verdict[sel] == "converged"))
+        if n == 0:
+            continue
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+        out[spec.name] = {"samples": n, "converged": k, "fraction": k / n,
+                          "ci95": [ci.low, ci.high], "radius": radius}
+    return out
