@@ -39,7 +39,7 @@ def test_written_group_is_self_describing(tmp_path, scalar_result):
                      else None)
         assert len(datasets) >= 20
         for d in datasets:
-            assert d.attrs["description"] and "units" in d.attrs, d.name
+            assert d.attrs["description"] and "unit" in d.attrs, d.name
         b = g["branch"]
         assert np.array_equal(b["parameter"][()], result.branch.values)
         assert np.array_equal(b["unstable"][()], result.branch.unstable)

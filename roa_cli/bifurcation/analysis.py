@@ -1,0 +1,204 @@
+"""``roa bifurcate``, part 1: equilibria, characteristic roots and Hopf points of a study.
+
+sec:BifApproach: (1) every equilibrium in the study's box at the target parameter value, with
+its norm as a constant function (each one other than the equilibrium of interest bounds R_X by
+prop:invSet_notInDOA) and its stability from its rightmost characteristic roots; (2) the
+stability of the equilibrium of interest along the parameter range, from the delay-free end;
+(3) every crossing of the imaginary axis refined to a Hopf point (or a real root through 0)
+with its direction. Periodic orbits (part 2) are not computed here: ``orbits`` stays empty and
+``R_hat_LC`` null.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from roa_cli.bifurcation._norm import constant_function_norm
+from roa_cli.bifurcation.branch import Branch, ParameterFamily, continue_branch
+from roa_cli.bifurcation.equilibria import (SOBOL_LOG2, EquilibriumError, box_bounds,
+                                            find_equilibria, linearise, refine_equilibrium)
+from roa_cli.bifurcation.hopf import HopfPoint, RealCrossing, refine_crossings
+from roa_cli.bifurcation.roots import RootSet, rightmost_roots
+from roa_cli.errors import StudyError
+from roa_cli.system import compile_system
+
+log = logging.getLogger(__name__)
+
+#: rightmost roots reported per equilibrium
+RIGHTMOST = 6
+
+
+@dataclass
+class EquilibriumReport:
+    """An equilibrium at the target: x (n,), its norm as a constant function, its distance
+    ||x - x_e|| to the equilibrium of interest (same norm), roots, stability."""
+
+    x: np.ndarray
+    starts: int
+    residual: float
+    norm: float
+    distance: float
+    of_interest: bool
+    roots: RootSet
+
+    @property
+    def rightmost(self) -> np.ndarray:
+        return self.roots.rightmost(RIGHTMOST)
+
+    @property
+    def unstable(self) -> int:
+        return self.roots.unstable_count()
+
+    @property
+    def stable(self) -> bool:
+        """All roots in the open left half-plane (a root on the axis is not stable)."""
+        return bool(self.roots.roots.size == 0 or self.roots.roots[0].real < 0.0)
+
+
+@dataclass
+class BifurcationResult:
+    parameter: str
+    range: tuple[float, float]
+    target: float
+    states: tuple[str, ...]
+    norm_space: str
+    x_interest: np.ndarray
+    branch: Branch
+    hopf: list[HopfPoint]
+    real_crossings: list[RealCrossing]
+    equilibria: list[EquilibriumReport]
+    box: tuple[np.ndarray, np.ndarray]
+    starts: int
+    seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def start(self) -> float:
+        """Where the continuation started (the delay-free end when there is one)."""
+        return self.branch.start
+
+    @property
+    def R_hat_EQ(self) -> Optional[float]:
+        """The smallest distance of another equilibrium (prop:invSet_notInDOA), or None."""
+        d = [e.distance for e in self.equilibria if not e.of_interest]
+        return min(d) if d else None
+
+    def stability_intervals(self) -> list[dict]:
+        """[{from, to, unstable}] along the range; boundaries at the refined crossings."""
+        pts = self.branch.points
+        if not pts:
+            return []
+        marks = sorted([h.value for h in self.hopf] + [r.value for r in self.real_crossings])
+        out = [{"from": pts[0].p, "to": None, "unstable": pts[0].unstable}]
+        for a, b in zip(pts[:-1], pts[1:]):
+            if b.unstable != a.unstable:
+                inside = [v for v in marks if a.p <= v <= b.p]
+                cut = inside[-1] if inside else 0.5 * (a.p + b.p)
+                out[-1]["to"] = cut
+                out.append({"from": cut, "to": None, "unstable": b.unstable})
+        out[-1]["to"] = pts[-1].p
+        return out
+
+
+def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
+            rightmost: int = RIGHTMOST, log2: int = SOBOL_LOG2) -> BifurcationResult:
+    """Run part 1 of ``roa bifurcate`` on a loaded study (it must have ``bifurcation:``)."""
+    spec = study.bifurcation
+    if spec is None:
+        raise StudyError("this command needs the 'bifurcation' section",
+                         file=study.source_path, key="bifurcation")
+    t0 = time.perf_counter()
+    system = compile_system(study.system)
+    n = system.n
+    x0 = np.zeros(n) if study.system.equilibrium is None \
+        else np.asarray(study.system.equilibrium, dtype=float)
+    try:
+        x_base = refine_equilibrium(system, x0)
+    except EquilibriumError as exc:
+        raise StudyError(f"no equilibrium near {x0.tolist()} ({exc})",
+                         **study.where("system.equilibrium")) from None
+    if study.system.equilibrium is not None and np.max(np.abs(x_base - x0)) > 1e-6 * (
+            1.0 + np.max(np.abs(x0))):
+        raise StudyError(f"system.equilibrium {x0.tolist()} is not an equilibrium "
+                         f"(Newton moved to {x_base.tolist()})", **study.where("system.equilibrium"))
+    family = ParameterFamily(system, spec.parameter, x_base)
+    lo, hi = spec.range
+    branch = continue_branch(family, lo, hi, progress=progress)
+    hopf, real = refine_crossings(family, branch)
+
+    # the equilibrium of interest at the target, followed from the nearest branch point
+    near = min(branch.points, key=lambda pt: abs(pt.p - spec.target))
+    target_system = family.system_at(spec.target)
+    x_interest = refine_equilibrium(target_system, near.x)
+    norm = study.norm
+    tau_max = target_system.tau_max
+
+    def cnorm(x):
+        return constant_function_norm(x, norm.space, system.states, norm.history, norm.outer,
+                                      tau_max)
+
+    found = find_equilibria(target_system, spec.box, x_ref=x_interest,
+                            extra_starts=x_interest[None, :], log2=log2)
+    box = box_bounds(target_system, spec.box, x_interest)
+    reports = []
+    for e in found:
+        lin = linearise(target_system, e.x)
+        of_interest = bool(np.max(np.abs(e.x - x_interest)) <= 1e-6 * (1 + np.max(np.abs(e.x))))
+        reports.append(EquilibriumReport(
+            x=e.x, starts=e.starts, residual=e.residual, norm=cnorm(e.x),
+            distance=cnorm(e.x - x_interest), of_interest=of_interest,
+            roots=rightmost_roots(lin, rightmost)))
+    reports.sort(key=lambda r: (not r.of_interest, r.distance))
+    result = BifurcationResult(
+        parameter=spec.parameter, range=(lo, hi), target=spec.target, states=system.states,
+        norm_space=norm.space, x_interest=x_interest, branch=branch, hopf=hopf,
+        real_crossings=real, equilibria=reports, box=box, starts=2 ** log2 + 2)
+    if branch.ended_early:
+        result.notes.append(branch.ended_early)
+    if not all(pt.roots.complete for pt in branch.points):
+        result.notes.append("the Chebyshev degree was capped at some branch points; roots far "
+                            "from the origin may be missing there")
+    result.seconds = time.perf_counter() - t0
+    log.info("bifurcate: %d branch points, %d Hopf points, %d equilibria in %.2f s",
+             len(branch.points), len(hopf), len(reports), result.seconds)
+    return result
+
+
+def _roots_json(roots: np.ndarray) -> list[list[float]]:
+    return [[float(r.real), float(r.imag)] for r in roots]
+
+
+def to_json(result: BifurcationResult) -> dict:
+    """The contract's JSON (docs/study-format.md section 3, ``bifurcate``) plus extra fields
+    documented in docs/bifurcation.md."""
+    r_eq = result.R_hat_EQ
+    return {
+        "parameter": result.parameter,
+        "hopf": [{"value": h.value, "omega": h.omega, "direction": h.direction,
+                  "period": 2.0 * math.pi / h.omega, "d_re_dp": h.d_re_dp,
+                  "residual": h.residual} for h in result.hopf],
+        "equilibria": [{"x": e.x.tolist(), "norm": e.norm, "stable": e.stable,
+                        "rightmost": _roots_json(e.rightmost), "unstable": e.unstable,
+                        "distance": e.distance, "of_interest": e.of_interest,
+                        "starts": e.starts} for e in result.equilibria],
+        "orbits": [],
+        "R_hat_LC": None,
+        "R_hat_EQ": r_eq,
+        "real_crossings": [{"value": c.value, "direction": c.direction,
+                            "d_lambda_dp": c.d_lambda_dp} for c in result.real_crossings],
+        "stability": result.stability_intervals(),
+        "range": list(result.range),
+        "target": result.target,
+        "start": result.start,
+        "norm": result.norm_space,
+        "branch": {"points": len(result.branch.points), "rejected": result.branch.rejected,
+                   "margin": result.branch.margin, "ended_early": result.branch.ended_early},
+        "notes": list(result.notes),
+        "seconds": result.seconds,
+    }
