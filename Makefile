@@ -19,10 +19,10 @@ run: $(STAMP)
 	$(BIN)/roa simulate studies/swing.yaml --phi x1=0 --phi x2=-0.5 --phi x1=0.45 --phi x2=0.78
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 reproduce: $(STAMP)
-	$(BIN)/python -m pytest -q -m reproduce
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m reproduce
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet 'jitcdde>=1.8'

@@ -172,7 +172,7 @@ class Scanner:
             verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
             flags[req_pos] = verdict in counted
         for s in self.sets:
-            s.flush()
+            s.flush(durable=False)
         self.rounds += 1
         self.simulated += len(requests)
         self.group.attrs["rounds_completed"] = self.rounds

@@ -103,6 +103,7 @@ class TrajectorySet:
         self.rows: dict[int, int] = {}       # batch id -> trajectory row (assigned at verdict)
         self._spilled: dict[int, int] = {}   # samples of a trajectory written before its verdict
         self.verdict_of: dict[int, str] = {}  # batch id -> verdict, for the scheme's feedback
+        self._provisional: list[tuple[int, int]] = []  # (pieces row, batch id) without a row yet
         self.pending_pieces: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.pending_rows: list[dict] = []
         self.count = self.ds["norm"].shape[0]
@@ -168,28 +169,26 @@ class TrajectorySet:
         starts = start + np.concatenate(([0], np.cumsum(counts)[:-1]))
         # pieces of trajectories not yet decided get their row later: store batch id negated
         trajs = np.array([self.rows.get(p[0], -1 - p[0]) for p in self.pending_pieces])
-        _append(self.ds["pt"], trajs)
+        at = _append(self.ds["pt"], trajs)
+        for j in np.flatnonzero(trajs < 0):
+            self._provisional.append((at + int(j), self.pending_pieces[j][0]))
         _append(self.ds["pk0"], np.array([p[1] for p in self.pending_pieces]))
         _append(self.ds["pstart"], starts)
         _append(self.ds["pcount"], counts)
         self.pending_pieces = []
 
-    def flush(self) -> None:
-        """Write everything decided so far (call at the end of each round)."""
+    def flush(self, durable: bool = True) -> None:
+        """Write everything decided so far (call at the end of each round); ``durable``
+        also flushes the HDF5 file to disk."""
         self._write_pieces()
         # pieces written early under a provisional (negative) id: point them at their rows
-        pt = self.ds["pt"]
-        if pt.shape[0]:
-            vals = pt[...]
-            neg = vals < 0
-            if np.any(neg):
-                fixed = vals.copy()
-                for j in np.flatnonzero(neg):
-                    tid = -1 - int(vals[j])
-                    if tid in self.rows:
-                        fixed[j] = self.rows[tid]
-                if np.any(fixed != vals):
-                    pt[...] = fixed
+        still = []
+        for pos, tid in self._provisional:
+            if tid in self.rows:
+                self.ds["pt"][pos] = self.rows[tid]
+            else:
+                still.append((pos, tid))
+        self._provisional = still
         if self.pending_rows:
             rows = self.pending_rows
             _append(self.ds["p"], np.array([r["p"] for r in rows]).reshape(len(rows), self.m))
@@ -201,7 +200,8 @@ class TrajectorySet:
             _append(self.ds["reason"], [r["reason"] for r in rows])
             self.count += len(rows)
             self.pending_rows = []
-        self.g.file.flush()
+        if durable:
+            self.g.file.flush()
 
 
 @dataclass
