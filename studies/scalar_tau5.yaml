@@ -46,8 +46,11 @@ solver:                            # sec:SimApproach
   method: rk45
   rtol: 1.0e-6
   atol: 1.0e-8
-  t_end: 100                       # t_num; the figure shows t up to about 20-30, and the
-                                   # diverging solutions blow up in finite time
+  t_end: 1000                      # t_num. At tau = 5 the zero solution is only weakly
+                                   # damped: constant p = 0.2 needs t = 265 to get below
+                                   # delta_num (p = 0.365: t = 373), so t_end = 100 would
+                                   # leave them all 'undecided'. Diverging ones blow up in
+                                   # finite time (p = 0.368: at t = 102).
   converged_below: 1.0e-3          # delta_num
   diverged_above: 1.0e+3
   escaped_above: 2.0
