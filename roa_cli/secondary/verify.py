@@ -1,0 +1,134 @@
+"""Re-simulation of tabulated initial functions: verification of secondary functions.
+
+A secondary initial function is a rebuilt state x_{t_min} (roa_cli.secondary.extract). By the
+semigroup property it is non-convergent when the trajectory it came from is; but the table
+is an interpolant of output samples, not the state itself. Verification integrates the
+table again, with the study's solver, and accepts the bound only if the new verdict is
+non-convergent (``diverged`` or ``escaped``, NON_CONVERGENT of the engine). What this does
+and does not prove is in docs/secondary.md (sec:SimApproach, the remark on numerical errors).
+
+:class:`Simulator` runs tables into trajectory sets (roa_cli.store.trajectories), so the
+verification and refinement trajectories are stored like the scan's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from roa_cli.dde.initial import HistoryTable
+from roa_cli.dde.solve import NON_CONVERGENT, integrate
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The verdict of one simulated table row."""
+
+    verdict: str
+    reason: str
+    t_decided: float
+    row: int                 # its row in the trajectory set
+
+    @property
+    def nonconvergent(self) -> bool:
+        return self.verdict in NON_CONVERGENT
+
+
+@dataclass
+class Job:
+    """Rows to simulate into one trajectory set: ``table`` (B rows), ``p`` (B, m) the stored
+    parameters; ``norms`` (B,) ||phi||_X (default: norm.of_table, exact for the table)."""
+
+    tset: object
+    table: HistoryTable
+    p: np.ndarray
+    norms: Optional[np.ndarray] = None
+    rays: Optional[np.ndarray] = None
+    moduli: Optional[np.ndarray] = None
+    pass_id: int = 0
+    round_id: int = 0
+
+
+class _Recorder:
+    """Engine sink: passes everything to a trajectory set and remembers the verdicts."""
+
+    def __init__(self, tset):
+        self.tset = tset
+        self.out: dict[int, tuple] = {}
+
+    def chunk(self, ids, k0, counts, x, r):
+        self.tset.chunk(ids, k0, counts, x, r)
+
+    def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
+        self.tset.verdicts(ids, verdicts, t_decided, reasons, steps, rejected)
+        for i, tid in enumerate(ids):
+            self.out[int(tid)] = (str(verdicts[i]), str(reasons[i]), float(t_decided[i]))
+
+
+class Simulator:
+    """Runs jobs with one system, norm and solver; batch ids stay unique over its lifetime.
+
+    Every job is its own engine batch: rows of one job share a table's nodes and breaks (the
+    scale bisection's s * phi_sec, a family's rows), but jobs are never merged, so a
+    re-simulated secondary function's numbers depend on its own table only (merging would
+    add the other tables' breakpoints to its steps; near the boundary of the domain of
+    attraction that alone can flip a verdict). ``chunk_time`` is raised to 50 (it only sets
+    how often the engine hands samples over; the numbers do not depend on it).
+    """
+
+    def __init__(self, system, norm, options, backend: str | None = None, progress=None):
+        import dataclasses
+
+        self.system = system
+        self.norm = norm
+        self.options = dataclasses.replace(options, chunk_time=max(options.chunk_time, 50.0))
+        self.backend = backend
+        self.progress = progress
+        self.next_id = 0
+        self.simulated = 0
+
+    def tightened(self, factor: float) -> "Simulator":
+        """The same simulator with rtol and atol divided by ``factor``."""
+        import dataclasses
+
+        other = Simulator(self.system, self.norm, dataclasses.replace(
+            self.options, rtol=self.options.rtol / factor, atol=self.options.atol / factor),
+            self.backend, self.progress)
+        return other
+
+    def run(self, jobs: list[Job]) -> list[list[Outcome]]:
+        """Integrate every job (one engine batch each); one list of Outcomes per job, in row
+        order."""
+        return [self._run_one(job) for job in jobs]
+
+    def _run_one(self, job: Job) -> list[Outcome]:
+        B = job.table.batch
+        ids = self.next_id + np.arange(B)
+        self.next_id += B
+        p = np.asarray(job.p, dtype=float).reshape(B, -1)
+        norms = (self.norm.of_table(job.table) if job.norms is None
+                 else np.asarray(job.norms, dtype=float))
+        rays = np.full(B, -1) if job.rays is None else np.asarray(job.rays)
+        moduli = np.full(B, np.nan) if job.moduli is None else np.asarray(job.moduli)
+        job.tset.expect(ids, p, norms, np.full(B, job.pass_id), rays,
+                        np.full(B, job.round_id), moduli)
+        rec = _Recorder(job.tset)
+        kwargs = {} if self.backend is None else {"backend": self.backend}
+        integrate(self.system, job.table, self.options, self.norm, sink=rec, ids=ids,
+                  progress=self.progress, **kwargs)
+        job.tset.flush()
+        res = []
+        for tid in ids:
+            v, why, td = rec.out[int(tid)]
+            job.tset.verdict_of.pop(int(tid), None)
+            res.append(Outcome(v, why, td, int(job.tset.rows.pop(int(tid)))))
+        self.simulated += B
+        return res
+
+
+def scaled(table: HistoryTable, s) -> HistoryTable:
+    """The functions s * phi, one row per s, of a one-row table (the norm scales with s)."""
+    s = np.asarray(s, dtype=float).reshape(-1, 1, 1)
+    return HistoryTable(table.theta, s * table.values[:1], s * table.slopes[:1], table.breaks)
