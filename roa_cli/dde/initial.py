@@ -29,12 +29,17 @@ class HistoryTable:
     breaks:  (P,) theta in [-tau_max, 0] where phi or its derivatives may be discontinuous;
              0 is always included (phi'(0-) differs from x'(0+) in general). They seed the
              breakpoints theta + k-fold delay sums that the stepper lands on.
+    row_breaks: (B, Q) or None: each row's own breaks, NaN-padded, when rows differ (a merged
+             batch of several families or secondary functions). The engine lands each row on
+             its own breakpoints only, so a row's steps never depend on its batch-mates.
+             ``breaks`` is then the union (what the norms need).
     """
 
     theta: np.ndarray
     values: np.ndarray
     slopes: np.ndarray
     breaks: np.ndarray
+    row_breaks: np.ndarray | None = None
 
     def __post_init__(self):
         th = self.theta
@@ -63,7 +68,14 @@ class HistoryTable:
 
     def rows(self, index) -> "HistoryTable":
         """The table restricted to some batch rows (index: array of row numbers or a slice)."""
-        return HistoryTable(self.theta, self.values[index], self.slopes[index], self.breaks)
+        rb = None if self.row_breaks is None else self.row_breaks[index]
+        return HistoryTable(self.theta, self.values[index], self.slopes[index], self.breaks, rb)
+
+    def breaks_of_rows(self) -> list[np.ndarray]:
+        """Each row's breaks (sorted, NaN padding removed)."""
+        if self.row_breaks is None:
+            return [self.breaks] * self.batch
+        return [np.sort(r[np.isfinite(r)]) for r in self.row_breaks]
 
     def evaluate(self, s: np.ndarray, rows: np.ndarray | None = None,
                  from_left: bool = False) -> np.ndarray:
@@ -174,7 +186,7 @@ def refine_table(table: HistoryTable, theta: np.ndarray) -> HistoryTable:
     kk = np.where(jump, k, i)
     values[:, on] = table.values[:, kk[on]]
     slopes[:, on] = table.slopes[:, kk[on]]
-    return HistoryTable(theta, values, slopes, table.breaks)
+    return HistoryTable(theta, values, slopes, table.breaks, table.row_breaks)
 
 
 def merge_tables(tables: list[HistoryTable]) -> HistoryTable:
@@ -193,5 +205,12 @@ def merge_tables(tables: list[HistoryTable]) -> HistoryTable:
     theta = np.sort(np.concatenate([plain, jumps]))
     parts = [refine_table(t, theta) for t in tables]
     breaks = np.unique(np.concatenate([t.breaks for t in tables]))
+    per_row = [b for t in tables for b in t.breaks_of_rows()]
+    row_breaks = None
+    if any(b.size != per_row[0].size or np.any(b != per_row[0]) for b in per_row):
+        width = max(b.size for b in per_row)
+        row_breaks = np.full((len(per_row), width), np.nan)
+        for i, b in enumerate(per_row):
+            row_breaks[i, :b.size] = b
     return HistoryTable(theta, np.concatenate([p.values for p in parts]),
-                        np.concatenate([p.slopes for p in parts]), breaks)
+                        np.concatenate([p.slopes for p in parts]), breaks, row_breaks)

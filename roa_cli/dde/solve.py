@@ -151,6 +151,24 @@ class _SlidingWindow:
         self.state = self.state.rows(index)
 
 
+def row_breakpoints(table: HistoryTable, delays: tuple[float, ...], t_end: float) -> np.ndarray:
+    """(B, Q) each row's breakpoints in (0, t_end] (t_end last), +inf padded: a row lands only
+    on its own (propagated from its own breaks), never on a batch-mate's."""
+    rows = table.breaks_of_rows()
+    cache: dict[bytes, np.ndarray] = {}
+    per = []
+    for b in rows:
+        key = np.asarray(b, dtype=float).tobytes()
+        if key not in cache:
+            cache[key] = propagated_breakpoints(b, delays, t_end)
+        per.append(cache[key])
+    width = max(p.size for p in per)
+    out = np.full((len(per), width), np.inf)
+    for i, p in enumerate(per):
+        out[i, :p.size] = p
+    return out
+
+
 def norm_window(norm, table: HistoryTable, dt: float):
     """A window object (push/keep) for a norm; objects with their own ``window`` are used as is."""
     if hasattr(norm, "window"):
@@ -203,7 +221,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     delta = options.converged_below
     ctrl = Controller(options.rtol, options.atol, tab.error_order)
     cap = tau_min if options.h_max is None else min(tau_min, options.h_max)
-    bps = propagated_breakpoints(table.breaks, delays, options.t_end)
+    bps = row_breakpoints(table, delays, options.t_end)
     ids_out = np.arange(B) if ids is None else np.asarray(ids)
     collector = None
     if sink is None:
@@ -211,6 +229,13 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     window = norm_window(norm, table, dt)
     rhs = system.rhs
     advance = select_advance(backend, system, table, tab)
+    if advance is not _advance and not getattr(advance, "row_breakpoints", False):
+        if np.all(bps == bps[:1]):
+            bps = bps[0]
+        else:      # this kernel shares breakpoints across rows: keep rows independent instead
+            logging.getLogger(__name__).info("rows with different breakpoints: numpy backend")
+            advance = _advance
+            bps = bps
     reasons: list[str] = [""]
 
     b = _Batch()
@@ -222,10 +247,10 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     b.reason_idx = np.zeros(B, dtype=np.int64)
     b.steps = np.zeros(B, dtype=np.int64)
     b.rejected = np.zeros(B, dtype=np.int64)
-    b.bp = np.searchsorted(bps, 0.0, side="right")
-    b.bp = np.full(B, b.bp, dtype=np.int64)
+    b.bp = np.zeros(B, dtype=np.int64)          # next breakpoint (all are > 0)
     b.next_k = np.ones(B, dtype=np.int64)
-    hist = StepHistory(B, n, tab.dense.shape[1])
+    # the step records; a compiled backend may bring its own layout (see select_advance)
+    hist = getattr(advance, "make_history", StepHistory)(B, n, tab.dense.shape[1])
 
     def delayed(rows, s, from_left):
         return delayed_values(hist, table, b.ids, rows, s, from_left)
@@ -359,7 +384,7 @@ def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps
         t = b.t[run]
         y = b.y[run]
         h = np.minimum(b.h[run], cap)
-        bp_next = bps[np.minimum(b.bp[run], bps.size - 1)]
+        bp_next = bps[b.ids[run], np.minimum(b.bp[run], bps.shape[1] - 1)]
         land = (t + 1.1 * h >= bp_next) & (bp_next - t <= cap)
         h = np.where(land, bp_next - t, h)
         # a fresh first stage after a breakpoint (FSAL is not valid across a jump)

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from roa_cli.dde.initial import merge_tables
 from roa_cli.dde.solve import SolveOptions, integrate
 from roa_cli.errors import InputError, StudyError
 from roa_cli.scan import scheme as schemes
@@ -36,6 +35,7 @@ class ScanContext:
     families: list            # Family objects (roa_cli.families)
     specs: list               # their FamilySpec
     options: SolveOptions
+    nodes_per_unit: list = field(default_factory=list)
 
     @classmethod
     def build(cls, study, family_names=None, solver_overrides=None) -> "ScanContext":
@@ -61,7 +61,27 @@ class ScanContext:
         norm = make_norm(study.norm, study.system.states, system.tau_max)
         fams = [make_family(spec, system) for spec in specs]
         options = SolveOptions.from_spec(study.solver, **(solver_overrides or {}))
-        return cls(study, system, norm, fams, specs, options)
+        radius = study.scan.radius[1] if study.scan is not None else 1.0
+        return cls(study, system, norm, fams, specs, options,
+                   [table_density(fam, radius) for fam in fams])
+
+
+def table_density(family, radius: float) -> float:
+    """Nodes per time unit for a family's tables, fixed once from probe parameters (unit
+    directions and a few fixed points at the scan's radius), so a function's table, and so its
+    trajectory, never depends on which other parameters share its batch."""
+    m = len(family.params)
+    if m == 0:
+        probe = np.zeros((1, 0))
+    else:
+        rng = np.random.default_rng(12345)
+        probe = np.concatenate([np.eye(m), -np.eye(m), rng.uniform(-1, 1, (4, m))]) * radius
+    table = family.table(probe)
+    tau = table.tau_max
+    if tau <= 0:
+        return 1.0
+    pieces = max(1, int(np.sum(np.diff(table.theta) > 0)))
+    return 1.25 * pieces / tau
 
 
 @dataclass
@@ -87,29 +107,6 @@ class ScanResult:
             "refine": self.refine,
             **self.extra,
         }
-
-
-class _Dispatch:
-    """Routes engine sink calls of a merged batch to the trajectory set of each family."""
-
-    def __init__(self, sets, owner):
-        self.sets = sets
-        self.owner = owner        # batch id -> family index
-
-    def chunk(self, ids, k0, counts, x, r):
-        fam = self.owner[ids]
-        for k in np.unique(fam):
-            m = fam == k
-            self.sets[k].chunk(ids[m], k0, counts[m], x[m], r[m])
-
-    def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
-        fam = self.owner[ids]
-        verdicts = np.asarray(verdicts, dtype=object)
-        reasons = np.asarray(reasons, dtype=object)
-        for k in np.unique(fam):
-            m = fam == k
-            self.sets[k].verdicts(ids[m], list(verdicts[m]), t_decided[m], list(reasons[m]),
-                                  steps[m], rejected[m])
 
 
 class Scanner:
@@ -143,29 +140,24 @@ class Scanner:
         if not requests:
             return np.zeros(0, dtype=bool)
         fam_idx = np.array([r.family for r in requests])
-        tables, order, norms = [], [], np.empty(len(requests))
+        ids = self.next_id + np.arange(len(requests))     # batch id of request i
+        self.next_id += len(requests)
+        kwargs = {} if self.backend is None else {"backend": self.backend}
+        # one engine batch per family: a trajectory's numbers depend only on its own initial
+        # function (tables with the family's fixed nodes, its own breakpoints), never on
+        # which other families share the round
         for k in np.unique(fam_idx):
             pos = np.flatnonzero(fam_idx == k)
             P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
-            tables.append(ctx.families[k].table(P))
-            norms[pos] = ctx.families[k].norms(P, ctx.norm)
-            order.append(pos)
-        order = np.concatenate(order)
-        table = merge_tables(tables)
-        ids = self.next_id + np.arange(len(requests))
-        self.next_id += len(requests)
-        owner = np.full(self.next_id, -1)
-        owner[ids] = fam_idx[order]
-        for k in np.unique(fam_idx):
-            m = fam_idx[order] == k
-            reqs = [requests[i] for i in order[m]]
-            self.sets[k].expect(ids[m], [r.p for r in reqs], norms[order[m]],
-                                np.full(m.sum(), pass_id), [r.ray for r in reqs],
-                                np.full(m.sum(), self.rounds), [r.modulus for r in reqs])
-        sink = _Dispatch(self.sets, owner)
-        kwargs = {} if self.backend is None else {"backend": self.backend}
-        integrate(ctx.system, table, ctx.options, ctx.norm, sink=sink, ids=ids,
-                  progress=self.progress, **kwargs)
+            table = ctx.families[k].table(P, nodes_per_unit=ctx.nodes_per_unit[k])
+            norms = ctx.families[k].norms(P, ctx.norm)
+            reqs = [requests[i] for i in pos]
+            self.sets[k].expect(ids[pos], [r.p for r in reqs], norms,
+                                np.full(pos.size, pass_id), [r.ray for r in reqs],
+                                np.full(pos.size, self.rounds), [r.modulus for r in reqs])
+            integrate(ctx.system, table, ctx.options, ctx.norm, sink=self.sets[k],
+                      ids=ids[pos], progress=self.progress, **kwargs)
+        order = np.arange(len(requests))
         counted = counted_verdicts(self.count_undecided)
         flags = np.zeros(len(requests), dtype=bool)
         for j, req_pos in enumerate(order):

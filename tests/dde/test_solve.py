@@ -182,3 +182,26 @@ def test_memory_does_not_grow_with_t_end():
     finally:
         solve.StepHistory.append = orig
     assert seen["cap"] <= 128
+
+
+def test_batch_invariance_with_different_breakpoints():
+    """Rows of a merged batch land only on their own breakpoints: a constant function gives
+    the same numbers alone and next to a function with a jump at theta = -0.35."""
+    from roa_cli.dde.initial import merge_tables
+
+    sys = HandSystem(lambda x, xd: -xd[0] + 0.2 * np.sin(x), [1.0])
+    theta = np.array([-1.0, -0.35, -0.35, 0.0])
+    const = np.full((1, 4, 1), 0.8)     # the same nodes, no jump: only the breaks differ
+    plain = HistoryTable(theta, const, np.zeros_like(const), np.array([0.0]))
+    vals = np.array([[[0.0], [0.0], [1.0], [1.0]]])
+    jumpy = HistoryTable(theta, vals, np.zeros_like(vals), np.array([-0.35, 0.0]))
+    opt = SolveOptions(t_end=8.0, converged_below=1e-30, escaped_above=1e9)
+    alone = integrate(sys, plain, opt, NeverSmall(), backend="numpy")[0]
+    merged = merge_tables([plain, jumpy])
+    assert merged.row_breaks is not None
+    both = integrate(sys, merged, opt, NeverSmall(), backend="numpy")
+    np.testing.assert_array_equal(both[0].x, alone.x)
+    assert both[0].steps == alone.steps
+    # and the jumpy row did land on its own breakpoints 0.65, 1.65, ...
+    other = integrate(sys, jumpy, opt, NeverSmall(), backend="numpy")[0]
+    np.testing.assert_array_equal(both[1].x, other.x)
