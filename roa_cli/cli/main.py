@@ -33,3 +33,23 @@ main.add_command(bifurcate)
 from roa_cli.cli.scan import scan  # noqa: E402
 
 main.add_command(scan)
+
+from roa_cli.cli.report import report  # noqa: E402
+
+main.add_command(report)
+
+from roa_cli.cli.test import test_command  # noqa: E402
+
+main.add_command(test_command)
+
+from roa_cli.cli.secondary import secondary  # noqa: E402
+
+main.add_command(secondary)
+
+from roa_cli.cli.compare import compare  # noqa: E402
+
+main.add_command(compare)
+
+from roa_cli.cli.sweep import sweep  # noqa: E402
+
+main.add_command(sweep)

@@ -1,0 +1,171 @@
+"""R1: is one given initial function attracted? (``roa test``)
+
+The user writes phi per state as an expression of theta in [-tau_max, 0] and the study's
+parameters and constants (the same whitelist as a family's ``phi``; states not given are 0).
+It becomes a family without parameters (roa_cli.families), so its norm is the exact
+||phi||_X of roa_cli.norms and the engine integrates its exact cubic Hermite table, with the
+study's solver settings and verdict rules (sec:SimApproach, eq:hat_D_X_numerical).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from roa_cli.errors import InputError
+
+
+@dataclass
+class ProbeResult:
+    """The verdict of one initial function and how its norm compares to the best bound."""
+
+    phi: dict[str, str]
+    norm: float
+    verdict: str
+    t_decided: float
+    reason: str
+    steps: int
+    seconds: float
+    trajectory: object                 # roa_cli.dde.solve.Trajectory
+    theta: np.ndarray                  # (J,) the initial function on [-tau_max, 0] ...
+    phi_values: np.ndarray             # (J, n) ... for plots
+    best: Optional[dict] = None        # {"R_hat", "source", "name"} from a run file
+
+    @property
+    def converged(self) -> bool:
+        return self.verdict == "converged"
+
+    @property
+    def below_best(self) -> Optional[bool]:
+        if self.best is None or self.best.get("R_hat") is None:
+            return None
+        return bool(self.norm < self.best["R_hat"])
+
+    @property
+    def new_bound(self) -> bool:
+        """Non-convergent with a norm below the best known bound: a smaller upper bound."""
+        return bool(self.below_best and self.verdict in ("diverged", "escaped"))
+
+    def to_json(self) -> dict:
+        return {"converged": self.converged, "verdict": self.verdict, "norm": self.norm,
+                "t_decided": self.t_decided, "reason": self.reason, "phi": self.phi,
+                "best_bound": self.best, "below_best_bound": self.below_best,
+                "new_bound": self.new_bound, "steps": self.steps,
+                "seconds": round(self.seconds, 3)}
+
+
+def parse_phi(study, items: Sequence[str]):
+    """``["x1=EXPR", "x2=EXPR"]`` -> a FamilySpec without parameters (missing states are 0)."""
+    from roa_cli.expr.nodes import Num
+    from roa_cli.expr.parse import Scope, parse_expression, suggestion
+    from roa_cli.study.schema import FamilySpec
+
+    states = study.system.states
+    given: dict[str, tuple] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or not name or not text:
+            raise InputError(f"expected STATE=EXPR, got {item!r}", key="--phi")
+        if name not in states:
+            raise InputError(f"'{name}' is not a state{suggestion(name, list(states))} (the "
+                             f"study's states: {', '.join(states)})", key="--phi")
+        if name in given:
+            raise InputError(f"state '{name}' given twice", key=f"--phi {name}")
+        scope = Scope(states=states,
+                      values=tuple(study.system.parameters) +
+                      tuple(n for n, _ in study.system.constants),
+                      variables=("theta",), allow_states=False)
+        given[name] = (parse_expression(text, scope, where={"key": f"--phi {name}"}), text)
+    if not given:
+        raise InputError("give the initial function with --phi STATE=EXPR (one per state)",
+                         key="--phi")
+    phi = tuple(given[s][0] if s in given else Num(0.0) for s in states)
+    text = tuple(given[s][1] if s in given else "0" for s in states)
+    return FamilySpec(name="test", params=(), phi=phi, phi_text=text)
+
+
+def best_bound(run_path: str, study) -> Optional[dict]:
+    """The combined R_hat of a run file of the same study (roa_cli.report.bounds)."""
+    from roa_cli.errors import StoreMismatchError
+    from roa_cli.report.bounds import collect
+    from roa_cli.store.runfile import read_run
+    from roa_cli.study.load import study_hash
+
+    with read_run(run_path) as f:
+        if str(f.attrs.get("study_hash", "")) != study_hash(study):
+            raise StoreMismatchError("the run file holds results of another study "
+                                     f"({f.attrs.get('study_name', '?')!s}); its bounds do not "
+                                     "apply to this one", file=run_path)
+        table = collect(f)
+    b = table.best()
+    if b is None:
+        return {"R_hat": None, "source": None, "name": None, "file": run_path}
+    return {"R_hat": b.value, "source": b.source, "name": b.name, "file": run_path}
+
+
+def probe(study, spec, *, solver_overrides: Optional[dict] = None,
+          backend: Optional[str] = None, best: Optional[dict] = None) -> ProbeResult:
+    """Simulate the initial function ``spec`` (:func:`parse_phi`) under the study."""
+    from roa_cli.dde.solve import SolveOptions, integrate
+    from roa_cli.families import make_family
+    from roa_cli.norms import make_norm
+    from roa_cli.system import compile_system
+
+    t0 = time.perf_counter()
+    system = compile_system(study.system)
+    norm = make_norm(study.norm, study.system.states, system.tau_max)
+    fam = make_family(spec, system)
+    P = np.zeros((1, 0))
+    value = float(fam.norms(P, norm)[0])
+    table = fam.table(P)
+    options = SolveOptions.from_spec(study.solver, **(solver_overrides or {}))
+    kw = {} if backend is None else {"backend": backend}
+    traj = integrate(system, table, options, norm, **kw)[0]
+    th = np.linspace(-system.tau_max, 0.0, 401)[:-1]
+    vals = np.concatenate((fam.phi(th, P)[0], fam.phi(np.zeros(1), P, "left")[0],
+                           fam.phi(np.zeros(1), P)[0]))
+    return ProbeResult(dict(zip(study.system.states, spec.phi_text)), value, traj.verdict,
+                       float(traj.t_decided), traj.reason, int(traj.steps),
+                       time.perf_counter() - t0, traj, np.concatenate((th, [0.0, 0.0])), vals,
+                       best)
+
+
+def plot_probe(res: ProbeResult, path: str, *, states: Sequence[str], space: str,
+               converged_below: float, escaped_above: float) -> None:
+    """x(t; phi) with phi on [-tau, 0] (top) and t -> ||x_t||_X (bottom, log scale) with the
+    decision thresholds and the best known bound."""
+    from matplotlib.figure import Figure
+
+    from roa_cli.report.figures import _label_state, _space_symbol
+
+    X = _space_symbol(space)
+    tr = res.trajectory
+    fig = Figure(figsize=(7.2, 5.6), layout="constrained")
+    a1, a2 = fig.subplots(2, 1, sharex=True)
+    for i, s in enumerate(states):
+        a1.plot(np.concatenate((res.theta, tr.t)), np.concatenate((res.phi_values[:, i],
+                                                                    tr.x[:, i])),
+                lw=0.9, label=f"${_label_state(s)}(t;\\phi)$")
+    a1.axvspan(res.theta[0], 0.0, color="0.92", zorder=0)
+    a1.set_ylabel(r"$x(t;\phi)$")
+    a1.legend(fontsize=8, loc="upper right")
+    a1.set_title(f"{', '.join(f'{k} = {v}' for k, v in res.phi.items())}: {res.verdict} at "
+                 f"t = {res.t_decided:.6g}, $\\|\\phi\\|_{{{X}}}$ = {res.norm:.6g}", fontsize=9)
+    with np.errstate(divide="ignore"):
+        r = np.where(tr.r > 0, tr.r, np.nan)
+    a2.semilogy(tr.t, r, color="black", lw=0.9, label=f"$\\|x_t\\|_{{{X}}}$")
+    a2.axhline(converged_below, color="tab:green", ls=":", lw=1,
+               label=f"converged_below = {converged_below:g}")
+    a2.axhline(escaped_above, color="tab:red", ls=":", lw=1,
+               label=f"escaped_above = {escaped_above:g}")
+    if res.best and res.best.get("R_hat") is not None:
+        a2.axhline(res.best["R_hat"], color="tab:blue", ls="--", lw=1,
+                   label=f"best bound $\\hat R_{{{X}}}$ = {res.best['R_hat']:.4g}")
+    a2.set_xlabel("$t$")
+    a2.set_ylabel(f"$\\|x_t\\|_{{{X}}}$")
+    a2.legend(fontsize=7, loc="best")
+    fig.savefig(path, dpi=130)
