@@ -14,9 +14,19 @@ $(STAMP): pyproject.toml
 
 env: $(STAMP)
 
+RUN_DIR ?= out
+SWING   = $(RUN_DIR)/swing.h5
+
+# The paper's swing-equation study (ex:swingEq): primary scan of the four families of
+# fig:p1_p2_plane, secondary functions, bifurcation analysis, and the report with figures.
 run: $(STAMP)
+	mkdir -p $(RUN_DIR) && rm -f $(SWING)
 	$(BIN)/roa validate studies/swing.yaml
-	$(BIN)/roa simulate studies/swing.yaml --phi x1=0 --phi x2=-0.5 --phi x1=0.45 --phi x2=0.78
+	$(BIN)/roa scan studies/swing.yaml -o $(SWING) --families constant,jump,cos,sin
+	$(BIN)/roa secondary $(SWING)
+	$(BIN)/roa bifurcate studies/swing.yaml -o $(SWING)
+	$(BIN)/roa report $(SWING) --plots $(RUN_DIR)/figures
+	@echo "Run file: $(SWING); figures: $(RUN_DIR)/figures/"
 
 test: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q

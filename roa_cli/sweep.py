@@ -85,6 +85,11 @@ def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = N
             scan["odd"] = bool(odd)
         if rays is not None:
             scan["rays"] = int(rays)
+        if "grid" in scan and families is not None:     # keep only axes of kept families
+            names = {q for f in fams for q in f.get("params", ())}
+            scan["grid"] = {k: v for k, v in scan["grid"].items() if k in names}
+            if not scan["grid"]:
+                del scan["grid"]
         out["scan"] = scan
     solver = {k: v for k, v in js["solver"].items() if v is not None}
     if len(solver.get("diverged_above", ())) == 1:        # one value for every state

@@ -53,6 +53,7 @@ scan:                              # (iii) star-like scheme of fig:p1_p2_plane
   radius: [0, 3]
   step: 0.05
   tolerance: 1.0e-3
+  grid: {p1: [-1.5, 1.5, 101], p2: [-1.5, 1.5, 101]}   # fig:ROA_pixel: roa scan --scheme grid
 
 solver:                            # sec:SimApproach
   method: rk45

@@ -53,7 +53,7 @@ class SolveOptions:
     output_step: float = 0.05
     h_fixed: float = 0.05
     h_max: float | None = None
-    chunk_time: float = 5.0        # time between verdict checks and sink deliveries
+    chunk_time: float = 20.0       # time between verdict checks and sink deliveries
     max_steps: int = 50_000_000
 
     @classmethod

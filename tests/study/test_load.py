@@ -67,7 +67,8 @@ def test_swing_study_loads_as_in_the_paper():
     assert c0.params == ("p",) and c0.phi[0] == Num(0.0) and c0.phi_text == ("0", "-p")
     assert study.family("cos").phi_text[1] == "p2*cos(4*pi/tau*theta)"
     assert study.scan == ScanSpec(scheme="star", rays=72, radius=(0.0, 3.0), step=0.05,
-                                  tolerance=1e-3)
+                                  tolerance=1e-3,
+                                  grid={"p1": (-1.5, 1.5, 101), "p2": (-1.5, 1.5, 101)})
     assert study.solver == SolverSpec(method="rk45", rtol=1e-6, atol=1e-8, t_end=2000.0,
                                       converged_below=1e-3, diverged_above=(1e3,),
                                       escaped_above=2.0, output_step=0.05)
@@ -101,7 +102,8 @@ def test_scalar_studies_load_as_in_the_paper(tau):
     assert [f.phi_text[0] for f in study.families] == [
         "p", "p*(theta + tau)/tau", "p*at0(theta)", "p*theta/tau"]
     assert study.scan.rays == 2 and study.scan.step == 0.1 and study.scan.radius == (0.0, 3.0)
-    assert study.solver.t_end == 100.0 and study.solver.diverged_above == (1e3,)
+    assert study.solver.t_end == {1: 100.0, 5: 1000.0}[tau]
+    assert study.solver.diverged_above == (1e3,)
     assert study.bifurcation.target == float(tau)          # default: the study's value
     assert study.bifurcation.range == (0.0, 10.0)
     assert study.bifurcation.box == {"x": (-3.0, 3.0)}
