@@ -17,6 +17,7 @@ The registry :data:`BASES` maps ``basis.kind`` to its class.
 
 from __future__ import annotations
 
+import abc
 import math
 from typing import ClassVar
 
@@ -27,7 +28,7 @@ from roa_cli.expr.parse import suggestion
 from roa_cli.families import Family
 
 
-class Basis:
+class Basis(abc.ABC):
     """A basis of functions on [-tau, 0]. Contract: ``kind``, ``size(degree)``,
     ``values(theta, tau, degree)`` and ``derivatives(theta, tau, degree)``, both
     theta (...) -> (size, ...) (the derivative in theta)."""
@@ -39,12 +40,14 @@ class Basis:
         return degree + 1
 
     @classmethod
+    @abc.abstractmethod
     def values(cls, theta: np.ndarray, tau: float, degree: int) -> np.ndarray:
-        raise NotImplementedError
+        """Provided by each subclass (see the class docstring)."""
 
     @classmethod
+    @abc.abstractmethod
     def derivatives(cls, theta: np.ndarray, tau: float, degree: int) -> np.ndarray:
-        raise NotImplementedError
+        """Provided by each subclass (see the class docstring)."""
 
 
 class Legendre(Basis):

@@ -26,6 +26,7 @@ Basis families (extended primary functions) live in :mod:`roa_cli.basis`.
 
 from __future__ import annotations
 
+import abc
 import logging
 import math
 from typing import Mapping, Optional, Sequence
@@ -74,7 +75,7 @@ def _theta2d(theta) -> np.ndarray:
     raise ValueError(f"theta must be (J,) or (B, J), got shape {th.shape}")
 
 
-class Family:
+class Family(abc.ABC):
     """A batch-evaluable family phi(theta; p) on [-tau_max, 0] (sec:primary).
 
     Subclasses provide ``_evaluate(theta2d, P, side, derivative) -> (B, J, n)`` and
@@ -128,11 +129,13 @@ class Family:
         J = _theta2d(theta).shape[1]
         return np.array(np.broadcast_to(out, (P.shape[0], J, self.n)), dtype=float)
 
+    @abc.abstractmethod
     def _evaluate(self, theta2d, P, side, deriv) -> np.ndarray:
-        raise NotImplementedError
+        """Provided by each subclass (see the class docstring)."""
 
+    @abc.abstractmethod
     def _roots(self, P) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Provided by each subclass (see the class docstring)."""
 
     # -- breaks ----------------------------------------------------------------------------
     def breaks(self, P) -> np.ndarray:

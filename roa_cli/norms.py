@@ -34,6 +34,7 @@ See docs/norms.md for the precise definitions and the accuracy of each evaluatio
 
 from __future__ import annotations
 
+import abc
 import logging
 import math
 from dataclasses import dataclass
@@ -292,7 +293,7 @@ class InitialWindow:
 # the norms
 
 
-class Norm:
+class Norm(abc.ABC):
     """A norm of the state space (see the module docstring for the parts it is made of).
 
     Contract of a norm class: the class attributes ``name`` and ``history_kind`` ("sup" or
@@ -316,8 +317,9 @@ class Norm:
         self.outer = float(outer)
 
     @classmethod
+    @abc.abstractmethod
     def from_spec(cls, spec, states: tuple[str, ...], tau_max: float) -> "Norm":
-        raise NotImplementedError
+        """Provided by each subclass (see the class docstring)."""
 
     def __repr__(self) -> str:
         hist = [self.states[i] for i in self.history_idx]
