@@ -5,8 +5,8 @@ its norm as a constant function (each one other than the equilibrium of interest
 prop:invSet_notInDOA) and its stability from its rightmost characteristic roots; (2) the
 stability of the equilibrium of interest along the parameter range, from the delay-free end;
 (3) every crossing of the imaginary axis refined to a Hopf point (or a real root through 0)
-with its direction. Periodic orbits (part 2) are not computed here: ``orbits`` stays empty and
-``R_hat_LC`` null.
+with its direction; (4) part 2, :func:`orbit_step`: a branch of periodic orbits from every Hopf
+point, the orbits at the target and R_hat_LC (:mod:`roa_cli.bifurcation.orbits`).
 """
 
 from __future__ import annotations
@@ -77,6 +77,8 @@ class BifurcationResult:
     starts: int
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
+    #: part 2 (periodic orbits), None when not computed
+    orbits: Optional[object] = None
 
     @property
     def start(self) -> float:
@@ -107,8 +109,10 @@ class BifurcationResult:
 
 
 def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
-            rightmost: int = RIGHTMOST, log2: int = SOBOL_LOG2) -> BifurcationResult:
-    """Run part 1 of ``roa bifurcate`` on a loaded study (it must have ``bifurcation:``)."""
+            rightmost: int = RIGHTMOST, log2: int = SOBOL_LOG2, orbits: bool = True,
+            orbit_settings=None) -> BifurcationResult:
+    """Run ``roa bifurcate`` on a loaded study (it must have ``bifurcation:``): part 1, then
+    part 2 (:func:`orbit_step`) unless ``orbits`` is False."""
     spec = study.bifurcation
     if spec is None:
         raise StudyError("this command needs the 'bifurcation' section",
@@ -164,10 +168,40 @@ def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
     if not all(pt.roots.complete for pt in branch.points):
         result.notes.append("the Chebyshev degree was capped at some branch points; roots far "
                             "from the origin may be missing there")
+    if orbits:
+        result.orbits = orbit_step(study, family, result, orbit_settings)
+        if result.orbits.failures:
+            result.notes.append(f"{len(result.orbits.failures)} periodic-orbit failure(s), see "
+                                f"orbit_failures")
     result.seconds = time.perf_counter() - t0
     log.info("bifurcate: %d branch points, %d Hopf points, %d equilibria in %.2f s",
              len(branch.points), len(hopf), len(reports), result.seconds)
     return result
+
+
+def orbit_step(study, family: ParameterFamily, result: BifurcationResult, settings=None):
+    """Part 2: periodic orbits from every Hopf point of ``result`` (an OrbitsResult)."""
+    from roa_cli.bifurcation.continuation import ContinuationSettings
+    from roa_cli.bifurcation.orbits import OrbitAnalysis
+
+    spec = study.bifurcation
+    if settings is None:
+        settings = ContinuationSettings(intervals=spec.intervals, degree=spec.degree)
+    lo, hi = result.range
+    pts = result.branch.points
+
+    def unstable_beyond(value: float, side: int):
+        beyond = [pt for pt in pts if (pt.p - value) * side > 1e-9 * max(1.0, abs(value))]
+        if not beyond:
+            return None
+        return min(beyond, key=lambda pt: abs(pt.p - value)).unstable
+
+    def equilibrium_at(p: float) -> np.ndarray:
+        return family.equilibrium_at(p)
+
+    analysis = OrbitAnalysis(family.base, spec.parameter, lo, hi, spec.target, study.norm,
+                             equilibrium_at, settings)
+    return analysis.run(result.hopf, unstable_beyond=unstable_beyond)
 
 
 def _roots_json(roots: np.ndarray) -> list[list[float]]:
@@ -178,7 +212,7 @@ def to_json(result: BifurcationResult) -> dict:
     """The contract's JSON (docs/study-format.md section 3, ``bifurcate``) plus extra fields
     documented in docs/bifurcation.md."""
     r_eq = result.R_hat_EQ
-    return {
+    out = {
         "parameter": result.parameter,
         "hopf": [{"value": h.value, "omega": h.omega, "direction": h.direction,
                   "period": 2.0 * math.pi / h.omega, "d_re_dp": h.d_re_dp,
@@ -201,4 +235,9 @@ def to_json(result: BifurcationResult) -> dict:
                    "margin": result.branch.margin, "ended_early": result.branch.ended_early},
         "notes": list(result.notes),
         "seconds": result.seconds,
+        "orbits_computed": result.orbits is not None,
     }
+    if result.orbits is not None:            # part 2: the contract's orbits and R_hat_LC
+        from roa_cli.bifurcation.orbits import to_json as orbits_json
+        out.update(orbits_json(result.orbits))
+    return out

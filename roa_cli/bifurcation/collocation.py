@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 STEP_TOL = 1.0e-10
 #: Newton iterations per solve
 MAXIT = 12
+#: steps that stop shrinking below STALL_TOL (1 + max|u|) are round-off: converged
+STALL_TOL = 1.0e-7
 #: a converged solve must also have max|F| <= RES_TOL (1 + max|u|) (a least-squares solve can
 #: stall at a minimum of |F| that is no solution)
 RES_TOL = 1.0e-7
@@ -522,9 +524,14 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
         if u[-2] <= 0.0:
             reason = f"the period became non-positive ({u[-2]:.3g})"
             break
-        if step <= tol * (1.0 + float(np.max(np.abs(u)))):
+        scale = 1.0 + float(np.max(np.abs(u)))
+        if step <= tol * scale:
             ok = True
             reason = "converged"
+            break
+        if it >= 3 and step <= STALL_TOL * scale and step > 0.5 * history[-2]:
+            ok = True                 # stagnation at the round-off level of a stiff problem
+            reason = "converged (round-off)"
             break
         if it >= 3 and step > 2.0 * history[0] and step > history[-2]:
             reason = f"diverging (Newton step grew from {history[0]:.3g} to {step:.3g})"

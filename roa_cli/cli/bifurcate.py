@@ -1,5 +1,6 @@
-"""``roa bifurcate STUDY -o RUN.h5 [--json]``: equilibria, stability and Hopf points along the
-study's bifurcation parameter (sec:BifApproach; docs/bifurcation.md)."""
+"""``roa bifurcate STUDY -o RUN.h5 [--json] [--no-orbits]``: equilibria, stability and Hopf
+points along the study's bifurcation parameter, and the periodic orbits from the Hopf points
+(sec:BifApproach; docs/bifurcation.md)."""
 
 from __future__ import annotations
 
@@ -51,23 +52,64 @@ def render(result: BifurcationResult) -> str:
     r = result.R_hat_EQ
     lines.append("upper bound from the other equilibria: " +
                  ("none (no other equilibrium in the box)" if r is None else f"R_hat_EQ = {r:.6g}"))
+    if result.orbits is not None:
+        lines += render_orbits(result)
     for note in result.notes:
         lines.append(f"note: {note}")
     return "\n".join(lines)
+
+
+def render_orbits(result: BifurcationResult) -> list[str]:
+    """The periodic-orbit part of the report (part 2)."""
+    orb = result.orbits
+    p = result.parameter
+    lines = ["periodic orbits (a branch from every Hopf point):"]
+    for br in orb.branches:
+        lines.append(f"  branch {br.index} from {p} = {br.hopf_value:.8g} ({br.hopf_direction}): "
+                     f"{br.criticality}, {len(br.points) - 1} orbits; {br.end}")
+        for sp in br.specials:
+            lines.append(f"    {sp.kind.replace('_', ' ')} near {p} = {sp.parameter:.6g} "
+                         f"(T = {sp.period:.6g})")
+    if orb.at_target:
+        lines.append(f"orbits at {p} = {orb.target:g} (norm: {orb.norm_space}):")
+        for o in orb.at_target:
+            stab = "stable" if o.unstable == 0 else f"unstable ({o.unstable} multiplier(s) " \
+                                                     f"outside the unit circle)"
+            sim = "" if o.simulation is None else f"; simulation: {o.simulation.verdict}"
+            src = "" if o.shift == 0 else f" (image of {p} - {o.shift} T)"
+            lines.append(f"  branch {o.branch}{src}: T = {o.period:.8g}, min norm "
+                         f"{o.min_norm:.6g}, {stab}{sim}")
+    else:
+        lines.append(f"orbits at {p} = {orb.target:g}: none found")
+    r = orb.R_hat_LC
+    lines.append("upper bound from the periodic orbits: " +
+                 ("none" if r is None else f"R_hat_LC = {r:.6g}"))
+    tm = orb.timing()
+    if tm["newton_steps"]:
+        lines.append(f"  ({tm['continuation_steps']} continuation steps, "
+                     f"{1e3 * tm['seconds_per_newton_step']:.2g} ms per Newton step, "
+                     f"{1e3 * tm['seconds_per_continuation_step']:.3g} ms per continuation "
+                     f"step, {orb.seconds:.1f} s in all)")
+    for fail in orb.failures:
+        lines.append(f"  failure: {fail}")
+    return lines
 
 
 @click.command()
 @study_argument
 @output_option
 @json_option
+@click.option("--orbits/--no-orbits", default=True, show_default=True,
+              help="Compute the periodic orbits from the Hopf points (part 2).")
 @verbose_option
 @handle_errors
-def bifurcate(study, output, as_json):
-    """Equilibria, stability along the parameter and Hopf points of STUDY (its
-    'bifurcation:' section); results go to RUN.h5 (group /bifurcation)."""
+def bifurcate(study, output, as_json, orbits):
+    """Equilibria, stability along the parameter, Hopf points and the periodic orbits that
+    start at them of STUDY (its 'bifurcation:' section); results go to RUN.h5 (group
+    /bifurcation)."""
     st = load_study(study)
     require(st, "bifurcation")
-    result = analyse(st)
+    result = analyse(st, orbits=orbits)
     with open_run(output, st) as f:
         write_bifurcation(f, result)
     set_kept(f"{output} holds the bifurcation results")

@@ -143,6 +143,8 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(e, "rightmost", _roots_array([r.rightmost for r in eq], width),
         "rightmost characteristic roots, largest real part first, (equilibria, roots, "
         "[re, im]); NaN padding", "1/time")
+    if getattr(result, "orbits", None) is not None:      # part 2: the periodic orbits
+        write_orbits(g, result.orbits, n)
     return g
 
 
@@ -172,3 +174,204 @@ def read_bifurcation(f: h5py.File) -> dict:
         "R_hat_EQ": r_eq if math.isfinite(r_eq) else None,
         "branch": {"parameter": b["parameter"][()], "unstable": b["unstable"][()]},
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# part 2: periodic orbits (roa_cli.bifurcation.orbits), the group /bifurcation/orbits
+
+#: phases per stored profile: along the branches, at the target
+BRANCH_PROFILE_SAMPLES = 128
+TARGET_PROFILE_SAMPLES = 512
+#: multipliers kept: per branch point, per orbit at the target
+BRANCH_MULTIPLIERS = 8
+TARGET_MULTIPLIERS = 16
+
+
+def _text(g: h5py.Group, name: str, items, description: str) -> None:
+    items = [str(x) for x in items]
+    g.create_dataset(name, data=items, shape=(len(items),), dtype=TEXT)
+    g[name].attrs["description"] = description
+    g[name].attrs["units"] = ""
+
+
+def _mult_array(rows, width: int) -> np.ndarray:
+    return _roots_array([np.zeros(0) if r is None else r for r in rows], width)
+
+
+def write_orbits(g: h5py.Group, orbits, n: int) -> h5py.Group:
+    """Write an :class:`roa_cli.bifurcation.orbits.OrbitsResult` into ``g/orbits``."""
+    p = orbits.parameter
+    punits = f"units of the parameter {p}"
+    o = g.create_group("orbits")
+    o.attrs["description"] = ("sec:BifApproach part 2: branches of periodic orbits from every "
+                              "Hopf point (collocation, eq:BVP), Floquet multipliers, and the "
+                              "orbits at the target with min_t ||x_t - x_e||_X")
+    o.attrs["parameter"] = p
+    o.attrs["target"] = float(orbits.target)
+    r = orbits.R_hat_LC
+    o.attrs["R_hat_LC"] = math.nan if r is None else float(r)
+    o.attrs["R_hat_LC_description"] = ("smallest min over t of ||x_t - x_e||_X over the orbits "
+                                       "at the target (prop:invSet_notInDOA); NaN if none")
+    o.attrs["norm_space"] = orbits.norm_space
+    o.attrs["intervals"] = int(orbits.settings.intervals)
+    o.attrs["degree"] = int(orbits.settings.degree)
+    o.attrs["seconds"] = float(orbits.seconds)
+    o.attrs["shift_applicable"] = bool(orbits.shift_applicable)
+    o.attrs["unmatched_images"] = int(orbits.unmatched_images)
+    o.attrs["failures"] = "; ".join(orbits.failures)
+
+    bs = o.create_group("branches")
+    bs.attrs["description"] = "one group per Hopf point (its index in /bifurcation/hopf)"
+    S = BRANCH_PROFILE_SAMPLES
+    for br, curve, em in zip(orbits.branches, orbits.curves, orbits.emergence):
+        b = bs.create_group(str(br.index))
+        b.attrs["hopf_value"] = br.hopf_value
+        b.attrs["hopf_omega"] = br.hopf_omega
+        b.attrs["hopf_direction"] = br.hopf_direction
+        b.attrs["criticality"] = br.criticality
+        b.attrs["emerges"] = int(br.emerges)
+        b.attrs["emergence_consistent"] = -1 if em.get("consistent") is None \
+            else int(bool(em["consistent"]))
+        b.attrs["end"] = br.end
+        b.attrs["end_kind"] = br.end_kind
+        b.attrs["end_hopf"] = -1 if br.end_hopf is None else int(br.end_hopf)
+        b.attrs["rejected_steps"] = int(br.rejected)
+        b.attrs["newton_steps"] = int(br.newton_steps)
+        b.attrs["seconds"] = float(br.seconds)
+        pts = br.points
+        P = len(pts)
+        _ds(b, "parameter", np.array([pt.parameter for pt in pts], dtype=float),
+            f"value of {p} at the branch points, in continuation order (the first is the "
+            f"Hopf point)", punits)
+        _ds(b, "period", np.array([pt.period for pt in pts], dtype=float), "period T", "time")
+        _ds(b, "amplitude", np.array([pt.amplitude for pt in pts], dtype=float),
+            "max over the orbit of ||x(t) - mean x||_2", "state units")
+        _ds(b, "min_norm", np.asarray(curve["min_norm"], dtype=float),
+            f"min over t of ||x_t - x_e|| in the study's norm ({orbits.norm_space}): "
+            f"R_hat_LC along the branch (fig:limit_cycles_norms)", "state units")
+        _ds(b, "min_norm_pc", np.asarray(curve["min_norm_pc"], dtype=float),
+            "the same in PC (uniform norm), sampled windows (figure accuracy); NaN if not "
+            "computed", "state units")
+        _ds(b, "unstable", np.array([-1 if pt.unstable is None else pt.unstable for pt in pts],
+                                    dtype=np.int32),
+            "Floquet multipliers with |mu| > 1, the trivial one excluded (-1: not computed)",
+            "1")
+        _ds(b, "trivial_error", np.array([math.nan if pt.multipliers is None else
+                                          pt.multipliers.trivial_error for pt in pts]),
+            "|mu_trivial - 1|: accuracy of the discretised monodromy operator", "1")
+        _ds(b, "multipliers", _mult_array([None if pt.multipliers is None else
+                                           pt.multipliers.leading(BRANCH_MULTIPLIERS)
+                                           for pt in pts], BRANCH_MULTIPLIERS),
+            f"the {BRANCH_MULTIPLIERS} largest nontrivial Floquet multipliers, (points, "
+            f"multipliers, [re, im]); NaN padding", "1")
+        _ds(b, "arclength", np.array([pt.arclength for pt in pts], dtype=float),
+            "pseudo-arclength from the Hopf point (int |z|^2 ds + T^2 + p^2 metric)", "1")
+        _ds(b, "degenerate", np.array([pt.degenerate for pt in pts], dtype=np.uint8),
+            "1 for the Hopf point itself (amplitude 0)", "1")
+        _ds(b, "error_estimate", np.array([pt.error_estimate for pt in pts], dtype=float),
+            "estimated largest local collocation error (error monitor)", "state units")
+        prof = np.zeros((P, S, n))
+        for i, pt in enumerate(pts):
+            prof[i] = pt.profile.samples(S)
+        _ds(b, "profiles", prof, f"x(s T) at s = k / {S}, (points, phases, states)",
+            "state units")
+        sp = b.create_group("special_points")
+        sp.attrs["description"] = ("folds, period doublings, torus and branch points between "
+                                   "points index and index + 1")
+        spec = br.specials
+        _text(sp, "kind", [x.kind for x in spec], "fold | period_doubling | torus | "
+              "branch_point")
+        _ds(sp, "index", np.array([x.index for x in spec], dtype=np.int32),
+            "between branch points index and index + 1", "1")
+        _ds(sp, "parameter", np.array([x.parameter for x in spec], dtype=float),
+            f"interpolated value of {p}", punits)
+        _ds(sp, "period", np.array([x.period for x in spec], dtype=float), "period", "time")
+        _ds(sp, "multiplier", _mult_array([np.array([] if x.multiplier is None else
+                                                    [x.multiplier]) for x in spec], 1)
+            .reshape(len(spec), 2), "the multiplier at the crossing (NaN for a fold)", "1")
+
+    t = o.create_group("target")
+    t.attrs["description"] = (f"every periodic orbit found at {p} = {orbits.target:g}, "
+                              "re-solved on the finest refined mesh")
+    at = orbits.at_target
+    O = len(at)
+    _ds(t, "branch", np.array([x.branch for x in at], dtype=np.int32),
+        "the branch (Hopf point index) the orbit was found on", "1")
+    _ds(t, "shift", np.array([x.shift for x in at], dtype=np.int32),
+        "0, or j: the image of an orbit of the branch at target - j T", "1")
+    _ds(t, "parameter", np.array([x.point.parameter for x in at], dtype=float),
+        f"value of {p}", punits)
+    _ds(t, "period", np.array([x.period for x in at], dtype=float), "period T", "time")
+    _ds(t, "min_norm", np.array([x.min_norm for x in at], dtype=float),
+        f"min over t of ||x_t - x_e|| ({orbits.norm_space})", "state units")
+    _ds(t, "min_norm_pc", np.array([x.min_norm_pc for x in at], dtype=float),
+        "min over t of ||x_t - x_e||_PC", "state units")
+    _ds(t, "t_min", np.array([x.t_min for x in at], dtype=float),
+        "a time in [0, T) where the minimum is attained (t = s T of the profile)", "time")
+    _ds(t, "unstable", np.array([-1 if x.unstable is None else x.unstable for x in at],
+                                dtype=np.int32), "unstable Floquet multipliers", "1")
+    _ds(t, "stable", np.array([x.point.multipliers is not None and x.point.multipliers.stable
+                               for x in at], dtype=np.uint8), "1 if orbitally stable", "1")
+    _ds(t, "trivial_error", np.array([math.nan if x.point.multipliers is None else
+                                      x.point.multipliers.trivial_error for x in at]),
+        "|mu_trivial - 1|", "1")
+    _ds(t, "amplitude", np.array([x.amplitude for x in at], dtype=float),
+        "max over the orbit of ||x(t) - mean x||_2", "state units")
+    _ds(t, "multipliers", _mult_array([None if x.point.multipliers is None else
+                                       x.point.multipliers.leading(TARGET_MULTIPLIERS)
+                                       for x in at], TARGET_MULTIPLIERS),
+        "the largest nontrivial multipliers, (orbits, multipliers, [re, im])", "1")
+    prof = np.zeros((O, TARGET_PROFILE_SAMPLES, n))
+    for i, x in enumerate(at):
+        prof[i] = x.point.profile.samples(TARGET_PROFILE_SAMPLES)
+    _ds(t, "profiles", prof, f"x(s T) at s = k / {TARGET_PROFILE_SAMPLES}, (orbits, phases, "
+        f"states)", "state units")
+    R = max([len(x.refinement) for x in at] + [1])
+    ref = np.full((O, R, 4), np.nan)
+    for i, x in enumerate(at):
+        for j, row in enumerate(x.refinement):
+            ref[i, j, 0], ref[i, j, 1] = row["intervals"], row["degree"]
+            if row.get("ok"):
+                ref[i, j, 2], ref[i, j, 3] = row["period"], row["min_norm"]
+    _ds(t, "refinement", ref, "convergence table: (orbits, meshes, [intervals, degree, period, "
+        "min_norm]); NaN where the solve failed", "mixed")
+    sims = [x.simulation for x in at]
+    _text(t, "simulation_verdict", ["" if s_ is None else s_.verdict for s_ in sims],
+          "time simulation from next to the orbit: stays near / leaves after k periods "
+          "(unstable), returns / does not return (stable)")
+    _ds(t, "simulation_consistent", np.array([-1 if s_ is None else int(s_.consistent)
+                                              for s_ in sims], dtype=np.int8),
+        "1 if the simulation agrees with the multipliers, 0 if not, -1 not run", "1")
+    _ds(t, "simulation_growth", np.array([math.nan if s_ is None else s_.growth
+                                          for s_ in sims], dtype=float),
+        "fitted growth of the distance to the orbit per period", "1")
+    _ds(t, "simulation_expected", np.array([math.nan if s_ is None else s_.expected
+                                            for s_ in sims], dtype=float),
+        "largest |mu| of the nontrivial multipliers", "1")
+    _ds(t, "shift_matches", np.array([len(x.shift_checks) for x in at], dtype=np.int32),
+        "how often the orbit was found again on a branch at target - j T", "1")
+    return o
+
+
+def read_orbits(f: h5py.File) -> dict | None:
+    """The stored periodic orbits as plain data (None if ``roa bifurcate`` did not compute
+    them): {parameter, target, R_hat_LC, norm_space, branches: [{index, hopf_value, ...,
+    datasets}], target_orbits: {datasets}}."""
+    if GROUP not in f or "orbits" not in f[GROUP]:
+        return None
+    o = f[GROUP]["orbits"]
+    r = float(o.attrs["R_hat_LC"])
+    out = {"parameter": str(o.attrs["parameter"]), "target": float(o.attrs["target"]),
+           "R_hat_LC": r if math.isfinite(r) else None,
+           "norm_space": str(o.attrs["norm_space"]), "branches": [], "target_orbits": {}}
+    for name in sorted(o["branches"], key=int):
+        b = o["branches"][name]
+        item = {"index": int(name)}
+        item.update({k: (v.item() if hasattr(v, "item") else v) for k, v in b.attrs.items()})
+        for k, d in b.items():
+            if isinstance(d, h5py.Dataset):
+                item[k] = d[()]
+        item["special_points"] = {k: d[()] for k, d in b["special_points"].items()}
+        out["branches"].append(item)
+    out["target_orbits"] = {k: d[()] for k, d in o["target"].items()}
+    return out

@@ -20,7 +20,7 @@ YE = math.asin(0.5)
 @pytest.fixture(scope="module")
 def swing_run(swing):
     t0 = time.perf_counter()
-    result = analyse(swing)
+    result = analyse(swing, orbits=False)       # part 1 only; part 2: test_orbit_continuation
     return result, time.perf_counter() - t0
 
 
@@ -93,7 +93,7 @@ def test_swing_json_follows_the_contract(swing_run):
 def test_target_in_an_unstable_window(swing):
     st = replace(swing, bifurcation=replace(swing.bifurcation, target=22.0,
                                             box={"x1": (-1.0, 1.0), "x2": (-1.0, 1.0)}))
-    result = analyse(st, log2=6)
+    result = analyse(st, log2=6, orbits=False)
     (e,) = result.equilibria
     assert e.of_interest and not e.stable and e.unstable == 2
     assert result.R_hat_EQ is None and to_json(result)["R_hat_EQ"] is None

@@ -9,7 +9,7 @@ import h5py
 
 def test_bifurcate_swing_json(roa, studies, tmp_path):
     out = tmp_path / "run.h5"
-    result = roa("bifurcate", studies / "swing.yaml", "-o", out, "--json")
+    result = roa("bifurcate", studies / "swing.yaml", "-o", out, "--json", "--no-orbits")
     assert result.exit_code == 0, result.stderr
     data = result.json
     assert data is not None

@@ -33,7 +33,7 @@ def test_written_group_is_self_describing(tmp_path, scalar_result):
     with h5py.File(path, "r") as f:
         g = f[GROUP]
         assert g.attrs["parameter"] == "tau" and g.attrs["target"] == 1.0
-        assert list(g) == ["branch", "equilibria", "hopf", "real_crossings"]
+        assert list(g) == ["branch", "equilibria", "hopf", "orbits", "real_crossings"]
         datasets = []
         g.visititems(lambda name, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset)
                      else None)
