@@ -191,7 +191,7 @@ def _text(g: h5py.Group, name: str, items, description: str) -> None:
     items = [str(x) for x in items]
     g.create_dataset(name, data=items, shape=(len(items),), dtype=TEXT)
     g[name].attrs["description"] = description
-    g[name].attrs["units"] = ""
+    g[name].attrs["unit"] = ""
 
 
 def _mult_array(rows, width: int) -> np.ndarray:
