@@ -123,3 +123,30 @@ def verbose_option(fn):
 
     return click.option("-v", "--verbose", "verbose", count=True,
                         help="More log output on stderr (-v info, -vv debug).")(wrapper)
+
+
+def backend_option(fn):
+    """``--backend numba|numpy``: the integration backend (``backend``; default: numba when
+    installed, the numpy reference otherwise)."""
+    return click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
+                        help="Integration backend (default: numba when installed).")(fn)
+
+
+def t_end_option(fn):
+    """``--t-end T``: override solver.t_end (``t_end``; None keeps the study's)."""
+    return click.option("--t-end", "t_end", type=click.FloatRange(min=0, min_open=True),
+                        default=None, help="Override solver.t_end.")(fn)
+
+
+def quiet_option(fn):
+    """``--quiet``: no progress bar on stderr (``quiet``)."""
+    return click.option("--quiet", is_flag=True, help="No progress bar on stderr.")(fn)
+
+
+def count_undecided_option(fn):
+    """``--count-undecided``: the paper's plain rule r(t_end) >= delta_num counts as
+    non-convergent (``count_undecided``)."""
+    return click.option(
+        "--count-undecided", is_flag=True,
+        help="The paper's plain rule: count trajectories still above converged_below at t_end "
+             "as non-convergent (default: only 'diverged' and 'escaped').")(fn)

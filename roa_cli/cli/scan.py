@@ -5,8 +5,9 @@ from __future__ import annotations
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
-from roa_cli.cli.options import (families_option, json_option, output_option, study_argument,
-                                 verbose_option)
+from roa_cli.cli.options import (backend_option, count_undecided_option, families_option,
+                                json_option, output_option, quiet_option, study_argument,
+                                t_end_option, verbose_option)
 from roa_cli.cli.progress import RoundProgress
 
 
@@ -27,15 +28,11 @@ def _fmt(v) -> str:
                    "best ones; reports how much each bound went down.")
 @click.option("--lookahead", type=click.IntRange(min=1), default=1, show_default=True,
               help="Star: moduli per ray and round (more parallel work, more simulations).")
-@click.option("--count-undecided", is_flag=True,
-              help="The paper's plain rule: count trajectories still above converged_below at "
-                   "t_end as non-convergent (default: only 'diverged' and 'escaped').")
+@count_undecided_option
 @click.option("--float32", is_flag=True, help="Store trajectory samples as float32.")
-@click.option("--t-end", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Override solver.t_end.")
-@click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
-              help="Integration backend (default: numba when installed).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@t_end_option
+@backend_option
+@quiet_option
 @json_option
 @verbose_option
 @handle_errors

@@ -5,7 +5,9 @@ from __future__ import annotations
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
-from roa_cli.cli.options import families_option, json_option, run_argument, verbose_option
+from roa_cli.cli.options import (backend_option, count_undecided_option, families_option,
+                                json_option, quiet_option, run_argument, t_end_option,
+                                verbose_option)
 from roa_cli.cli.progress import RoundProgress
 
 
@@ -25,9 +27,7 @@ def _fmt(v) -> str:
 @click.option("--candidates", type=click.IntRange(min=1), default=4, show_default=True,
               help="Smallest minimising states per family (and per refinement set) to rebuild "
                    "and verify.")
-@click.option("--count-undecided", is_flag=True,
-              help="Let 'undecided' trajectories feed the extraction too (default: only "
-                   "'diverged' and 'escaped').")
+@count_undecided_option
 @click.option("--tighten", type=click.FloatRange(min=1), default=10.0, show_default=True,
               help="Verification also re-simulates at rtol and atol divided by this (1: off).")
 @click.option("--scale-tolerance", type=click.FloatRange(min=0, min_open=True), default=1e-6,
@@ -36,11 +36,9 @@ def _fmt(v) -> str:
               show_default=True, help="Relative width at which the ray bisection stops.")
 @click.option("--per-round", type=click.IntRange(min=1), default=4, show_default=True,
               help="Points per bisection round (simulated as one batch).")
-@click.option("--t-end", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Override solver.t_end for the new simulations.")
-@click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
-              help="Integration backend (default: numba when installed).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@t_end_option
+@backend_option
+@quiet_option
 @json_option
 @verbose_option
 @handle_errors

@@ -11,8 +11,8 @@ import time
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
-from roa_cli.cli.options import (families_option, json_option, output_option, study_argument,
-                                 verbose_option)
+from roa_cli.cli.options import (backend_option, families_option, json_option, output_option,
+                                quiet_option, study_argument, t_end_option, verbose_option)
 
 
 def _values(ctx, param, value):
@@ -52,10 +52,8 @@ def _values(ctx, param, value):
 @click.option("--secondary/--no-secondary", "secondary", default=None,
               help="Secondary extraction with verification at each value (default: on).")
 @click.option("--refine", is_flag=True, help="The scan's refinement pass at each value.")
-@click.option("--t-end", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Override solver.t_end.")
-@click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
-              help="Integration backend (default: numba when installed).")
+@t_end_option
+@backend_option
 @click.option("--keep-runs", metavar="DIR", type=click.Path(file_okay=False, path_type=str),
               default=None, help="Keep the run file of each value in DIR (default: deleted "
                                  "once its bounds are read).")
@@ -66,7 +64,7 @@ def _values(ctx, param, value):
               default=None, help="Draw fig:limit_cycles_norms into DIR.")
 @click.option("--format", "fmt", type=click.Choice(["png", "pdf", "svg"]), default="png",
               show_default=True, help="Figure file format.")
-@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+@quiet_option
 @json_option
 @verbose_option
 @handle_errors

@@ -13,7 +13,8 @@ import os
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors
-from roa_cli.cli.options import json_option, study_argument, verbose_option
+from roa_cli.cli.options import (backend_option, json_option, study_argument, t_end_option,
+                                verbose_option)
 
 _PLOT_FORMATS = (".png", ".pdf", ".svg")
 
@@ -29,10 +30,8 @@ _PLOT_FORMATS = (".png", ".pdf", ".svg")
                                  "same study).")
 @click.option("--plot", "plot", metavar="FILE", type=click.Path(dir_okay=False, path_type=str),
               default=None, help="Draw x(t; phi) and t -> ||x_t||_X (.png, .pdf or .svg).")
-@click.option("--t-end", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Override solver.t_end.")
-@click.option("--backend", type=click.Choice(["numba", "numpy"]), default=None,
-              help="Integration backend (default: numba when installed).")
+@t_end_option
+@backend_option
 @json_option
 @verbose_option
 @handle_errors
