@@ -4,11 +4,32 @@ from __future__ import annotations
 
 import click
 
+from roa_cli.errors import InputError
+
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import (backend_option, count_undecided_option, families_option,
                                 json_option, output_option, quiet_option, study_argument,
                                 t_end_option, verbose_option)
 from roa_cli.cli.progress import RoundProgress
+
+
+def parse_grid(items) -> dict | None:
+    """``("p1=-1.5:1.5:41", ...)`` -> ``{"p1": (-1.5, 1.5, 41)}``; bad text is an input error."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        try:
+            name, rng = item.split("=", 1)
+            lo, hi, num = rng.split(":")
+            lo, hi, num = float(lo), float(hi), int(num)
+        except ValueError:
+            raise InputError(f"--grid expects PARAM=LO:HI:NUM, got {item!r}",
+                             key="--grid") from None
+        if not (lo < hi and num >= 2):
+            raise InputError(f"--grid {item}: need LO < HI and NUM >= 2", key="--grid")
+        out[name.strip()] = (lo, hi, num)
+    return out
 
 
 def _fmt(v) -> str:
@@ -23,6 +44,8 @@ def _fmt(v) -> str:
               help="Rays of the star scheme (default: the study's scan.rays).")
 @click.option("--scheme", type=click.Choice(["star", "grid", "random"]), default=None,
               help="Override the study's scan.scheme.")
+@click.option("--grid", "grid", multiple=True, metavar="PARAM=LO:HI:NUM",
+              help="Grid scheme: an axis (repeat per parameter); overrides scan.grid.")
 @click.option("--refine", is_flag=True,
               help="Star: a finer modulus step below each crossing and finer rays around the "
                    "best ones; reports how much each bound went down.")
@@ -36,20 +59,22 @@ def _fmt(v) -> str:
 @json_option
 @verbose_option
 @handle_errors
-def scan(study, output, families, rays, scheme, refine, lookahead, count_undecided, float32,
-         t_end, backend, quiet, as_json):
+def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
+         float32, t_end, backend, quiet, as_json):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
     from roa_cli.study.load import load_study
 
     st = load_study(study)
+    axes = parse_grid(grid)
     set_kept(f"{output} keeps every finished round")
     overrides = {"t_end": t_end} if t_end else None
     bar = RoundProgress("scan", disable=True if quiet else None)
     try:
         res = run_scan(st, output, families=families, rays=rays, scheme=scheme, refine=refine,
                        lookahead=lookahead, count_undecided=count_undecided, float32=float32,
-                       backend=backend, solver_overrides=overrides, progress=bar)
+                       backend=backend, solver_overrides=overrides, progress=bar,
+                       grid=axes)
     finally:
         bar.close()
     out = res.to_json()

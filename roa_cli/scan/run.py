@@ -259,6 +259,11 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
             if not g:
                 raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
                                  file=study.source_path, key="scan.grid")
+            params = {q for fam in ctx.families for q in fam.params}
+            unknown = sorted(set(g) - params)
+            if unknown:
+                raise InputError(f"grid axis '{unknown[0]}' is not a parameter of the scanned "
+                                 f"families ({', '.join(sorted(params))})", key="--grid")
             pts = []
             for k, fam in enumerate(ctx.families):
                 for p in schemes.grid_points(g, fam.params):
