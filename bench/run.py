@@ -292,6 +292,11 @@ def render(doc: dict) -> str:
                   "process with the same directory. One compiled kernel serves every system "
                   "(the right-hand side is a function pointer), so the cold cost is paid once "
                   "per machine and numba version.", ""]
+    w2w5 = os.path.join(HERE, "results", "w2w5-latest.json")
+    if os.path.exists(w2w5):
+        import w2_w5
+        with open(w2w5) as fh:
+            lines += w2_w5.render_section(json.load(fh))
     notes = os.path.join(HERE, "notes.md")
     if os.path.exists(notes):
         with open(notes) as fh:
@@ -303,6 +308,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", help="comma-separated configurations (default: all)")
     ap.add_argument("--render", help="re-render docs/benchmarks.md from a results JSON")
+    ap.add_argument("--no-w2w5", action="store_true",
+                    help="skip W2 - W5 (bench/w2_w5.py; run by default without --only)")
     ap.add_argument("--repeat", type=int, default=3,
                     help="runs of each quick configuration; the fastest is kept (default 3)")
     args = ap.parse_args(argv)
@@ -320,6 +327,9 @@ def main(argv=None):
                     old = json.load(fh)
                 old["results"].update(results)
                 results = old["results"]
+        if not args.only and not args.no_w2w5:
+            import w2_w5
+            w2_w5.main([])
         doc = {"machine": machine, "results": results}
         doc["summary"] = summarize(results)
         os.makedirs(os.path.join(HERE, "results"), exist_ok=True)

@@ -126,7 +126,7 @@ def roa_run(backend, method, threads, rtol=C.RTOL, atol=C.ATOL, x0=None, t_end=C
         orig = kernel.prepare_kernel
 
         def timed_prepare(args):
-            f = orig(args)
+            f = getattr(kernel, "entry_point", lambda d: d)(orig(args))
 
             def call(*a):
                 t = time.perf_counter()

@@ -224,6 +224,23 @@ def cubic_norm_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     _, M, c = a.shape
     if M == 0:
         return np.zeros(0)
+    # constant cubics (a_1 = a_2 = a_3 = 0, as from constant pieces): every candidate
+    # evaluates to a_0 (up to the sign of a zero), so the max is ||a_0||, bit for bit
+    # (tests/test_norms.py pins it against the general path)
+    const = np.all(a[1:] == 0.0, axis=(0, 2))
+    if not const.any():
+        return _cubic_norm_max_general(a, lo, hi)
+    out = euclid(a[0], np.arange(c))
+    if not const.all():
+        rest = np.flatnonzero(~const)
+        lo, hi = np.broadcast_to(lo, (M,)), np.broadcast_to(hi, (M,))
+        out[rest] = _cubic_norm_max_general(a[:, rest], lo[rest], hi[rest])
+    return out
+
+
+def _cubic_norm_max_general(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """cubic_norm_max from the candidates of every cubic (no constant shortcut)."""
+    _, M, c = a.shape
     if c == 1:
         s = a[:, :, 0]
         crit = _quadratic_roots(3.0 * s[3], 2.0 * s[2], s[1])
@@ -682,6 +699,29 @@ def make_norm(spec, states: Sequence[str], tau_max: float) -> Norm:
 # streaming windows
 
 
+_COMPILED_MAX: list = []
+
+
+def _compiled_max():
+    """roa_cli.dde.kernel.trailing_max_push where numba is installed (else None)."""
+    if not _COMPILED_MAX:
+        try:
+            from roa_cli.dde.kernel import trailing_max_push
+        except ImportError:   # pragma: no cover - numba missing
+            trailing_max_push = None
+        _COMPILED_MAX.append(trailing_max_push)
+    return _COMPILED_MAX[0]
+
+
+def _compiled_sup():
+    """roa_cli.dde.kernel.sup_norm_push where numba is installed (else None); off together
+    with the compiled window max."""
+    if _compiled_max() is None:
+        return None
+    from roa_cli.dde.kernel import sup_norm_push
+    return sup_norm_push
+
+
 class _TrailingWindow:
     """Max or sum of the last ``width`` values of a stream, per row, in amortised O(1).
 
@@ -717,6 +757,12 @@ class _TrailingWindow:
     def push(self, vals: np.ndarray) -> np.ndarray:
         B, m = vals.shape
         out = np.empty((B, m))
+        if self.op == "max" and m and _compiled_max() is not None:
+            # the same operations in one compiled pass (roa_cli.dde.kernel.trailing_max_push)
+            self.cur_len = int(_compiled_max()(np.ascontiguousarray(vals, dtype=float),
+                                               self.prev_suffix, self.cur, self.cur_len,
+                                               self.running, out))
+            return out
         pos = 0
         w = self.w
         while pos < m:
@@ -816,6 +862,26 @@ class SlidingState:
             new._lag = self._lag.rows(index)
         return new
 
+    def _push_compiled(self, samples: np.ndarray) -> np.ndarray:
+        """push for sup kinds by roa_cli.dde.kernel.sup_norm_push: the numpy path's operations
+        in one compiled pass (tests/dde/test_kernel.py pins the equality)."""
+        B, m, _ = samples.shape
+        win = self._max
+        init = self.initial.sup
+        if init is None or init.shape[1] == 0:
+            init, K = np.zeros((B, 1)), 0
+        else:
+            K = min(self.K, init.shape[1])
+        out = np.empty((B, m))
+        outer = {1.0: 1, 2.0: 2}.get(self.norm.outer, 3)
+        win.cur_len = int(_compiled_sup()(
+            np.asarray(samples, dtype=float), self.norm.history_idx.astype(np.int64),
+            self.norm.point_idx.astype(np.int64), outer, np.ascontiguousarray(init, dtype=float),
+            K, self.k, win.prev_suffix, win.cur, win.cur_len, win.running, np.empty((B, m)),
+            out))
+        self.k += m
+        return out
+
     def _initial_part(self, arr: Optional[np.ndarray], k: np.ndarray) -> np.ndarray:
         out = np.zeros((self.batch, k.size))
         inside = k < self.K
@@ -832,6 +898,8 @@ class SlidingState:
         if m == 0:
             return np.zeros((self.batch, 0))
         norm = self.norm
+        if norm.history_kind == "sup" and _compiled_sup() is not None and norm.outer in OUTER_P:
+            return self._push_compiled(samples)
         k = self.k + np.arange(m)
         hv = norm.history_values(samples)
         point = norm.point_values(samples)

@@ -424,3 +424,24 @@ def test_initial_part_exact_on_sin_and_cos(dt):
     x0 = sin_t.initial_state()
     r0 = q.sliding(q.initial_window(sin_t, dt), x0[:, None, :])[:, 0]
     np.testing.assert_allclose(r0, q.of_table(sin_t), rtol=1e-14)
+
+
+def test_cubic_norm_max_constant_shortcut_is_the_general_path():
+    """Constant cubics skip the root finding: mixed with others, in one or several
+    components, with zeros of either sign, the numbers are the general path's bit for bit."""
+    from roa_cli.norms import _cubic_norm_max_general
+
+    rng = np.random.default_rng(11)
+    for c in (1, 2, 3):
+        a = rng.normal(size=(4, 40, c))
+        const = rng.random(40) < 0.5
+        a[1:, const] = 0.0
+        a[1:, const & (rng.random(40) < 0.5)] = -0.0
+        a[0, :2] = [[0.0] * c, [-0.0] * c]
+        lo = rng.uniform(0, 0.5, 40)
+        hi = rng.uniform(0.5, 1.0, 40)
+        np.testing.assert_array_equal(cubic_norm_max(a, lo, hi),
+                                      _cubic_norm_max_general(a, lo, hi))
+        np.testing.assert_array_equal(cubic_norm_max(a[:, const], lo[const], hi[const]),
+                                      _cubic_norm_max_general(a[:, const], lo[const],
+                                                              hi[const]))

@@ -179,8 +179,12 @@ def _advance_row(rhs, r, c, A, bw, ew, dense, delays, hidx, div, bps, theta, tv,
                 need = 1
                 break
         h = hr if hr < cap else cap
-        bp_next = bps[brow, bp if bp < P - 1 else P - 1]
-        land = (t + 1.1 * h >= bp_next) and (bp_next - t <= cap)
+        # skip breakpoints already reached (a step can end on one without landing, and
+        # near-duplicates like 0.3 and 0.30000000000000004 must not cost a zero step)
+        while bp < P and bps[brow, bp] <= t + 1e-12 * (1.0 if t < 1.0 else t):
+            bp += 1
+        bp_next = bps[brow, bp] if bp < P else math.inf
+        land = (t + 1.1 * h >= bp_next) and (bp_next - t <= cap * (1.0 + 1e-12))
         if land:
             h = bp_next - t
         # stages; the first one only when it is not fresh (after a breakpoint, without FSAL)
@@ -490,6 +494,19 @@ def prepare_kernel(args: tuple):
     return disp
 
 
+def entry_point(disp):
+    """The compiled entry of a dispatcher with one explicit signature: it unboxes the
+    arguments by that signature without numba's per-call typing and dispatch (some 30 us for
+    the kernel's 34 arguments, once per chunk and batch). The caller passes arrays of exactly
+    the compiled types (NumbaAdvance makes them C-contiguous with fixed dtypes). Falls back to
+    the dispatcher itself where there is no such entry (NUMBA_DISABLE_JIT)."""
+    try:
+        (sig,) = disp.signatures
+        return disp.overloads[sig].entry_point
+    except (AttributeError, KeyError, ValueError):
+        return disp
+
+
 def run_kernel(*args) -> int:
     """Compile if needed and call once (the driver keeps the prepared kernel instead)."""
     return int(prepare_kernel(args)(*args))
@@ -577,7 +594,7 @@ class NumbaAdvance:
                     b.bp, b.next_k, b.status, b.t_stop, b.steps, b.rejected, why, wval,
                     hist.t0, hist.h, hist.coef, hist.count, buf, fpar, ipar)
             if self._kernel is None:
-                self._kernel = prepare_kernel(args)
+                self._kernel = entry_point(prepare_kernel(args))
             # blocks are handed out one at a time: a thread that the OS deschedules on a
             # shared machine does not hold back a fixed half of the rows
             with numba.parallel_chunksize(1):
@@ -627,3 +644,126 @@ def grow_history(hist) -> None:
     h[:, :M] = hist.h
     coef[:, :M] = hist.coef
     hist.t0, hist.h, hist.coef = t0, h, coef
+
+
+# ---------------------------------------------------------------------------------------------
+# the sliding window of sup norms (roa_cli.norms._TrailingWindow, op "max"), compiled
+
+
+def _trailing_max_push(vals, prev_suffix, cur, cur_len, running, out):
+    """roa_cli.norms._TrailingWindow.push for op "max", operation for operation: the prefix is
+    np.maximum.accumulate (NaN propagates), joined with np.fmax (NaN ignored), the block
+    suffix again by np.maximum. vals (B, m) -> out (B, m); updates prev_suffix (B, w + 1),
+    cur (B, w), running (B,) in place and returns the new cur_len."""
+    B, m = vals.shape
+    w = cur.shape[1]
+    cl_end = cur_len
+    for b in range(B):
+        cl = cur_len
+        run = running[b]
+        pos = 0
+        while pos < m:
+            take = m - pos
+            if w - cl < take:
+                take = w - cl
+            acc = 0.0
+            for i in range(take):
+                v = vals[b, pos + i]
+                if i == 0:
+                    acc = v
+                elif acc != acc or v != v:      # np.maximum: NaN propagates
+                    acc = acc + v
+                elif v > acc:
+                    acc = v
+                # np.fmax(running, acc): NaN ignored
+                if run != run:
+                    pref = acc
+                elif acc != acc:
+                    pref = run
+                else:
+                    pref = run if run >= acc else acc
+                ps = prev_suffix[b, cl + i + 1]
+                if pref != pref:
+                    o = ps
+                elif ps != ps:
+                    o = pref
+                else:
+                    o = pref if pref >= ps else ps
+                out[b, pos + i] = o
+                cur[b, cl + i] = v
+                if i == take - 1:
+                    run = pref
+            cl += take
+            pos += take
+            if cl == w:
+                # np.maximum.accumulate(cur[::-1])[::-1]
+                a = cur[b, w - 1]
+                prev_suffix[b, w - 1] = a
+                for i in range(w - 2, -1, -1):
+                    v = cur[b, i]
+                    if a != a or v != v:
+                        a = a + v
+                    elif v > a:
+                        a = v
+                    prev_suffix[b, i] = a
+                cl = 0
+                run = -np.inf
+        running[b] = run
+        cl_end = cl
+    return cl_end
+
+
+trailing_max_push = _jit()(_trailing_max_push) if HAVE_NUMBA else None
+
+
+def _norm_of(x, b, k, idx):
+    """roa_cli.norms.euclid of x[b, k, idx]: 0, |x| or hypot folded left to right (as
+    np.hypot.reduce)."""
+    c = idx.shape[0]
+    if c == 0:
+        return 0.0
+    if c == 1:
+        return abs(x[b, k, idx[0]])
+    v = x[b, k, idx[0]]
+    for i in range(1, c):
+        v = math.hypot(v, x[b, k, idx[i]])
+    return v
+
+
+def _sup_norm_push(samples, hidx, pidx, outer, init_sup, K, k_first, prev_suffix, cur, cur_len,
+                   running, hv, out):
+    """roa_cli.norms.SlidingState.push for sup kinds in one compiled pass: r (B, m) of the
+    samples (B, m, n), bit for bit the numpy path (||x^I|| and ||x^P|| as euclid, the trailing
+    max, np.fmax with the initial window part (0 from k = K on), the outer norm as
+    outer_norm; outer 1, 2 or 3 for inf). ``hv`` is (B, m) scratch. Returns cur_len."""
+    B, m, _ = samples.shape
+    for b in range(B):
+        for k in range(m):
+            hv[b, k] = _norm_of(samples, b, k, hidx)
+    cl = _trailing_max_push(hv, prev_suffix, cur, cur_len, running, out)
+    for b in range(B):
+        for k in range(m):
+            a = out[b, k]
+            g = k_first + k
+            ini = init_sup[b, g] if g < K else 0.0
+            if a != a:                # np.fmax
+                a = ini
+            elif not (ini != ini) and ini > a:
+                a = ini
+            p = _norm_of(samples, b, k, pidx)
+            if outer == 1:
+                r = a + p
+            elif outer == 2:
+                r = math.hypot(a, p)
+            else:                     # np.maximum: NaN propagates
+                r = a + p if (a != a or p != p) else (a if a >= p else p)
+            out[b, k] = r
+    return cl
+
+
+if HAVE_NUMBA:
+    _trailing_max_push = trailing_max_push
+    _norm_of = _jit()(_norm_of)
+    sup_norm_push = _jit()(_sup_norm_push)
+else:   # pragma: no cover
+    sup_norm_push = None

@@ -54,6 +54,7 @@ class SolveOptions:
     h_fixed: float = 0.05
     h_max: float | None = None
     chunk_time: float = 20.0       # time between verdict checks and sink deliveries
+    max_batch: int = 4096          # rows integrated together (larger tables go in slices)
     max_steps: int = 50_000_000
 
     @classmethod
@@ -198,6 +199,8 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     given, is called as progress(decided_count, active_count, t_chunk_end). ``backend``:
     "numba" | "numpy" | None (numba where available, see :func:`select_advance`).
     """
+    if table.batch > options.max_batch >= 1:
+        return _integrate_in_slices(system, table, options, norm, sink, ids, progress, backend)
     tab = TABLEAUS.get(options.method)
     if tab is None:
         raise InputError(f"unknown method '{options.method}' (known: {', '.join(TABLEAUS)})",
@@ -283,7 +286,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     with np.errstate(all="ignore"):
         while b.ids.size:
             k_last = min(k0 + L - 1, k_end)
-            t_chunk = k_last * dt
+            t_chunk = k_last * dt if k_last < k_end else options.t_end
             advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps,
                      cap, div, tau_max, options, reasons)
             # every running row now has samples up to k_last
@@ -339,13 +342,36 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
                 progress(decided_total, int(b.ids.size), t_chunk)
             if not b.ids.size:
                 break
-            # carry samples beyond the chunk into the next buffer
-            nbuf = np.full((b.ids.size, L + extra, n), np.nan)
-            tail = buf[:, L:]
-            nbuf[:, :tail.shape[1]] = tail
-            buf = nbuf
+            # carry samples beyond the chunk to the front of the buffer (in place: numpy
+            # copies overlapping ranges correctly), the rest is unwritten again
+            buf[:, :extra] = buf[:, L:]
+            buf[:, extra:] = np.nan
             k0 += L
     return collector.trajectories() if collector is not None else None
+
+
+def _integrate_in_slices(system, table, options, norm, sink, ids, progress, backend):
+    """integrate() over consecutive slices of ``options.max_batch`` rows: memory (step records,
+    sample buffers, norm windows, a sink's open trajectories) is bounded by the slice, and each
+    trajectory's numbers are those it has in any batch (batch invariance); only the order in
+    which the sink hears of trajectories changes. Returned trajectories are sorted by id."""
+    B = table.batch
+    ids_all = np.arange(B) if ids is None else np.asarray(ids)
+    out: list[Trajectory] = []
+    for start in range(0, B, options.max_batch):
+        stop = min(B, start + options.max_batch)
+        rows = np.arange(start, stop)
+        prog = None
+        if progress is not None:
+            def prog(decided, active, t, _done=start, _waiting=B - stop):
+                progress(_done + decided, active + _waiting, t)
+        part = integrate(system, table.rows(rows), options, norm, sink=sink, ids=ids_all[rows],
+                         progress=prog, backend=backend)
+        if part is not None:
+            out.extend(part)
+    if sink is not None:
+        return None
+    return sorted(out, key=lambda tr: tr.id)
 
 
 BACKENDS = ("numba", "numpy")
@@ -384,8 +410,17 @@ def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps
         t = b.t[run]
         y = b.y[run]
         h = np.minimum(b.h[run], cap)
-        bp_next = bps[b.ids[run], np.minimum(b.bp[run], bps.shape[1] - 1)]
-        land = (t + 1.1 * h >= bp_next) & (bp_next - t <= cap)
+        # skip breakpoints already reached (a step can end on one without landing, and
+        # near-duplicates like 0.3 and 0.30000000000000004 must not cost a zero step)
+        Q = bps.shape[1]
+        while True:
+            idx = b.bp[run]
+            bp_next = np.where(idx < Q, bps[b.ids[run], np.minimum(idx, Q - 1)], np.inf)
+            passed = bp_next <= t + 1e-12 * np.maximum(1.0, t)
+            if not np.any(passed):
+                break
+            b.bp[run[passed]] += 1
+        land = (t + 1.1 * h >= bp_next) & (bp_next - t <= cap * (1.0 + 1e-12))
         h = np.where(land, bp_next - t, h)
         # a fresh first stage after a breakpoint (FSAL is not valid across a jump)
         k1 = b.k1[run]

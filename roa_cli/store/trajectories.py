@@ -30,6 +30,7 @@ from roa_cli.store.runfile import TEXT
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
+ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
 
 
 def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str | None = None,
@@ -107,6 +108,13 @@ class TrajectorySet:
         self.pending_pieces: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.pending_rows: list[dict] = []
         self.count = self.ds["norm"].shape[0]
+        pt = self.ds["pt"]
+        if pt.shape[0]:
+            vals = pt[...]
+            stale = (vals < 0) | (vals >= self.count)
+            if np.any(stale):            # pieces of trajectories an interrupt left undecided
+                vals[stale] = ORPHAN
+                pt[...] = vals
 
     # ---- sink protocol ---------------------------------------------------------------------
     def expect(self, ids, p, norms, passes, rays, rounds, moduli) -> None:
@@ -168,7 +176,11 @@ class TrajectorySet:
         counts = np.array([p[2].shape[0] for p in self.pending_pieces])
         starts = start + np.concatenate(([0], np.cumsum(counts)[:-1]))
         # pieces of trajectories not yet decided get their row later: store batch id negated
-        trajs = np.array([self.rows.get(p[0], -1 - p[0]) for p in self.pending_pieces])
+        # a piece points at its row only once that row is in the file (flush); until then it
+        # carries the provisional id -1 - batch id, so an interrupt leaves no piece pointing
+        # at a row that a later append would reuse
+        trajs = np.array([self.rows[p[0]] if self.rows.get(p[0], self.count) < self.count
+                          else -1 - p[0] for p in self.pending_pieces])
         at = _append(self.ds["pt"], trajs)
         for j in np.flatnonzero(trajs < 0):
             self._provisional.append((at + int(j), self.pending_pieces[j][0]))
@@ -181,14 +193,6 @@ class TrajectorySet:
         """Write everything decided so far (call at the end of each round); ``durable``
         also flushes the HDF5 file to disk."""
         self._write_pieces()
-        # pieces written early under a provisional (negative) id: point them at their rows
-        still = []
-        for pos, tid in self._provisional:
-            if tid in self.rows:
-                self.ds["pt"][pos] = self.rows[tid]
-            else:
-                still.append((pos, tid))
-        self._provisional = still
         if self.pending_rows:
             rows = self.pending_rows
             _append(self.ds["p"], np.array([r["p"] for r in rows]).reshape(len(rows), self.m))
@@ -200,6 +204,14 @@ class TrajectorySet:
             _append(self.ds["reason"], [r["reason"] for r in rows])
             self.count += len(rows)
             self.pending_rows = []
+        # pieces written early under a provisional (negative) id: point them at their rows
+        still = []
+        for pos, tid in self._provisional:
+            if tid in self.rows and self.rows[tid] < self.count:
+                self.ds["pt"][pos] = self.rows[tid]
+            else:
+                still.append((pos, tid))
+        self._provisional = still
         if durable:
             self.g.file.flush()
 

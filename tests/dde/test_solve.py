@@ -205,3 +205,45 @@ def test_batch_invariance_with_different_breakpoints():
     # and the jumpy row did land on its own breakpoints 0.65, 1.65, ...
     other = integrate(sys, jumpy, opt, NeverSmall(), backend="numpy")[0]
     np.testing.assert_array_equal(both[1].x, other.x)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("tau", [0.1, 0.2, 0.3, 0.7, 1.3, 0.15, 0.35])
+def test_breakpoints_at_the_step_cap_do_not_stall(tau, backend):
+    """Steps capped at tau end on the breakpoints k tau by rounding without 'landing': the
+    engine must move on (it once looped with h = 0 until the step limit)."""
+    from roa_cli.expr.parse import Scope, parse_expression
+    from roa_cli.study.schema import SystemSpec
+    from roa_cli.system import compile_system
+
+    scope = Scope(states=("x",), values=("tau",), allow_delayed=True)
+    spec = SystemSpec(states=("x",), parameters={"tau": tau}, constants=(),
+                      rhs=(parse_expression("-0.5*x(t - tau)", scope),),
+                      rhs_text=("-0.5*x(t - tau)",))
+    sys = compile_system(spec)
+    opt = SolveOptions(t_end=6.0, output_step=0.05, converged_below=1e-30, escaped_above=1e9,
+                       max_steps=200_000)
+    tr = integrate(sys, constant_table(np.ones((1, 1)), tau), opt, NeverSmall(),
+                   backend=backend)[0]
+    assert tr.verdict == "undecided", tr.reason
+    assert tr.steps < 20_000
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("t_end,dt", [(0.3, 0.1), (0.7, 0.1), (1.2, 0.1), (10.1, 0.1)])
+def test_t_end_not_a_float_multiple_of_the_output_step(t_end, dt, backend):
+    """k_end * dt can exceed t_end by an ulp: the last chunk must still end at t_end."""
+    from roa_cli.expr.parse import Scope, parse_expression
+    from roa_cli.study.schema import SystemSpec
+    from roa_cli.system import compile_system
+
+    scope = Scope(states=("x",), values=("tau",), allow_delayed=True)
+    spec = SystemSpec(states=("x",), parameters={"tau": 1.0}, constants=(),
+                      rhs=(parse_expression("-0.5*x(t - tau)", scope),),
+                      rhs_text=("-0.5*x(t - tau)",))
+    opt = SolveOptions(t_end=t_end, output_step=dt, converged_below=1e-30, escaped_above=1e9,
+                       max_steps=100_000)
+    tr = integrate(compile_system(spec), constant_table(np.ones((1, 1)), 1.0), opt,
+                   NeverSmall(), backend=backend)[0]
+    assert tr.verdict == "undecided", tr.reason
+    assert tr.t.size == round(t_end / dt) + 1

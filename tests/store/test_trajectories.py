@@ -54,3 +54,31 @@ def test_early_spill_of_long_trajectories(tmp_path, monkeypatch):
         assert np.allclose(t, np.arange(15))
         assert np.allclose(x[:, 0], np.repeat(np.arange(5.0), 3))
         assert f["set/traj/n_samples"][0] == 15
+
+
+def test_interrupted_round_leaves_no_pieces_for_reused_rows(tmp_path, monkeypatch):
+    """Pieces written mid-round for a decided but unflushed trajectory must not attach to the
+    row a later append gives to another trajectory."""
+    import roa_cli.store.trajectories as T
+
+    monkeypatch.setattr(T, "_FLUSH_SAMPLES", 2)
+    path = tmp_path / "t.h5"
+    with h5py.File(path, "w") as f:
+        ts = TrajectorySet(f.create_group("set"), n=1, m=1, output_step=1.0)
+        ids = np.arange(3)
+        ts.expect(ids, [[0.0]] * 3, [0.0] * 3, [0] * 3, [0] * 3, [0] * 3, [0.0] * 3)
+        ts.chunk(ids, 0, np.array([4, 4, 4]), np.full((3, 4, 1), 7.0), np.zeros((3, 4)))
+        ts.verdicts(ids[:1], ["diverged"], np.array([3.0]), ["x"], np.array([1]), np.array([0]))
+        ts._write_pieces()          # pieces reach the file, the index row does not: interrupt
+    with h5py.File(path, "a") as f:
+        ts = TrajectorySet(f["set"], n=1, m=1, output_step=1.0)
+        assert ts.count == 0
+        ids = np.array([0])
+        ts.expect(ids, [[1.0]], [1.0], [0], [0], [0], [0.0])
+        ts.chunk(ids, 0, np.array([2]), np.full((1, 2, 1), 1.0), np.zeros((1, 2)))
+        ts.verdicts(ids, ["converged"], np.array([1.0]), ["y"], np.array([1]), np.array([0]))
+        ts.flush()
+    with h5py.File(path, "r") as f:
+        t, x, _ = SampleReader(f["set"]).samples(0)
+        assert np.allclose(x[:, 0], [1.0, 1.0]) and t.size == 2
+        assert f["set/traj/n_samples"][0] == 2
