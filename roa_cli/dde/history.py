@@ -95,10 +95,11 @@ def delayed_values(hist: StepHistory, table: HistoryTable, ids: np.ndarray, rows
     """x(s) for rows of the active batch: the initial function where s <= 0, else the steps.
 
     ``rows`` index the active arrays, ``ids`` the original batch (the initial functions).
-    At s == 0 a query from the left takes phi(0-), from the right x(0) = phi(0).
+    At s == 0 a query from the left takes phi(0-), from the right x(0) = phi(0) (both from the
+    table, so no step record is needed yet).
     """
     out = np.empty((rows.size, hist.n))
-    past = s < 0 if not from_left else s <= 0
+    past = s <= 0          # s == 0: phi(0-) from the left, x(0) = phi(0) from the right
     if np.any(past):
         out[past] = table.evaluate(s[past], ids[rows[past]], from_left=from_left)
     now = ~past

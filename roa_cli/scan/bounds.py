@@ -46,7 +46,7 @@ def family_bound(name: str, p: np.ndarray, norms: np.ndarray, verdicts: np.ndarr
     verdicts = np.asarray(verdicts, dtype=object)
     sel = np.ones(norms.size, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     counts = {v: int(np.sum((verdicts == v) & sel)) for v in np.unique(verdicts[sel])}
-    nc = sel & np.isin(verdicts, counted_verdicts(count_undecided))
+    nc = sel & np.isin(verdicts, counted_verdicts(count_undecided)) & np.isfinite(norms)
     if not np.any(nc):
         return FamilyBound(name, None, simulated=int(sel.sum()), counts=counts)
     idx = np.flatnonzero(nc)

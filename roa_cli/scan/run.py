@@ -241,7 +241,11 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
     t0 = time.perf_counter()
     with open_run(path, study) as f:
         sc = Scanner(ctx, f, float32, count_undecided, backend, progress)
-        passes = f["scan"].attrs.get("passes", 0)
+        _check_solver(f["scan"], ctx.options, path)
+        passes = int(f["scan"].attrs.get("passes", 0))
+        # reserve this run's pass ids first: an interrupted run never shares them with the next
+        f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
+        f.flush()
         m = [len(fam.params) for fam in ctx.families]
         nrays = int(rays or spec.rays)
         refine_report = {}
@@ -287,6 +291,29 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
                          time.perf_counter() - t0, refine_report, kind, extra)
         f["scan"].attrs["last_wall_seconds"] = res.wall
     return res
+
+
+def _check_solver(group, options: SolveOptions, path) -> None:
+    """All trajectories of one file share the solver settings that decide their verdicts: an
+    append with other settings (``--t-end``) is refused rather than mixed into the bounds."""
+    import dataclasses
+    import json
+
+    settings = dataclasses.asdict(options)
+    settings.pop("chunk_time")          # when verdicts are checked, not what they are
+    mine = json.dumps(settings, sort_keys=True)
+    stored = group.attrs.get("solver")
+    if stored is None:
+        group.attrs["solver"] = mine
+        return
+    if str(stored) != mine:
+        from roa_cli.errors import StoreMismatchError
+
+        old, new = json.loads(str(stored)), json.loads(mine)
+        diff = ", ".join(f"{k} {old.get(k)} -> {new.get(k)}" for k in sorted(new)
+                         if old.get(k) != new.get(k))
+        raise StoreMismatchError(f"{path} holds scan trajectories simulated with other solver "
+                                 f"settings ({diff}); use another -o file", file=str(path))
 
 
 def _refine(sc: Scanner, main, spec, pass_id, lookahead, before) -> dict:

@@ -53,6 +53,9 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
     except OSError as exc:
         raise StoreError(f"cannot open run file {path}: {exc}") from None
     try:
+        if exists and "schema" not in f.attrs and len(f.keys()) + len(f.attrs) > 0:
+            raise StoreMismatchError(f"{path} is an HDF5 file but not a roa run file (no "
+                                     f"'schema' attribute); refusing to modify it", file=path)
         if exists and "schema" in f.attrs:
             check_schema(f, path)
             stored = str(f.attrs.get("study_hash", ""))

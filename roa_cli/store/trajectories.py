@@ -30,6 +30,7 @@ from roa_cli.store.runfile import TEXT
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
+_BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
 
 
@@ -133,6 +134,9 @@ class TrajectorySet:
             self.buffers.setdefault(tid, []).append((k0, x[i, :c].copy(), r[i, :c].copy()))
             self.buffered[tid] = self.buffered.get(tid, 0) + c
             if self.buffered[tid] >= _FLUSH_SAMPLES:
+                self._spill(tid)
+        if sum(self.buffered.values()) > _BUDGET_SAMPLES:    # many long rows: spill them all
+            for tid in [t for t, k in self.buffered.items() if k > 0]:
                 self._spill(tid)
 
     def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):

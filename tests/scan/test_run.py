@@ -120,3 +120,22 @@ def test_random_scheme_basin_stability(scalar, tmp_path):
     k = int(np.sum(idx.verdict == "converged"))
     assert bs["fraction"] == pytest.approx(k / 60)
     assert bs["ci95"][0] < k / 60 < bs["ci95"][1]
+
+
+def test_append_with_other_solver_settings_is_refused(scalar, tmp_path):
+    path = tmp_path / "run.h5"
+    small = dataclasses.replace(scalar, scan=dataclasses.replace(scalar.scan, step=0.5,
+                                                                 tolerance=0.1))
+    run_scan(small, path, families=["constant"])
+    with pytest.raises(StoreMismatchError, match="t_end 40.0 -> 10.0"):
+        run_scan(small, path, families=["constant"], solver_overrides={"t_end": 10.0})
+
+
+def test_a_foreign_hdf5_file_is_not_taken_over(scalar, tmp_path):
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["data"] = [1, 2, 3]
+    with pytest.raises(StoreMismatchError, match="not a roa run file"):
+        run_scan(scalar, path, families=["constant"])
+    with h5py.File(path, "r") as f:
+        assert list(f) == ["data"]
