@@ -331,7 +331,8 @@ def _refine(sc: Scanner, main, spec, pass_id, lookahead, before) -> dict:
         # new rays around the three best rays of the family
         finite = np.flatnonzero(np.isfinite(hi))
         best = finite[np.argsort(hi[finite])[:3]] if finite.size else []
-        extra = schemes.refinement_rays(d, best) if d.size else np.zeros((0, d.shape[1]))
+        extra = (schemes.refinement_rays(d, best, odd=spec.odd) if d.size
+                 else np.zeros((0, d.shape[1])))
         dirs.append(np.concatenate([d, extra]) if extra.size else d)
         # the old rays march finely up to their last convergent modulus; new ones all the way
         tops.append(np.concatenate([np.where(np.isfinite(hi), lo, spec.radius[1]),

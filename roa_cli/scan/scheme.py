@@ -186,17 +186,25 @@ def ball_points(m: int, count: int, radius: float, seed: int) -> np.ndarray:
     return v * radius * rng.random(count)[:, None] ** (1.0 / m)
 
 
-def refinement_rays(dirs: np.ndarray, best: Iterable[int], levels: int = 2) -> np.ndarray:
+def refinement_rays(dirs: np.ndarray, best: Iterable[int], levels: int = 2,
+                    odd: bool = False) -> np.ndarray:
     """Directions between the best rays and their neighbours (2-parameter families): angles
-    theta_best +- dtheta / 2^j, j = 1..levels."""
-    if dirs.shape[1] != 2:
+    theta_best +- dtheta / 2^j, j = 1..levels, where dtheta is the rays' spacing (2 pi / R, or
+    pi / R with ``odd``); directions already present (a ray, or the refinement of a
+    neighbouring best ray) are not repeated."""
+    if dirs.shape[1] != 2 or len(dirs) == 0:
         return np.zeros((0, dirs.shape[1]))
     ang = np.arctan2(dirs[:, 1], dirs[:, 0])
-    d = 2 * np.pi / max(len(dirs), 1)
+    d = (np.pi if odd else 2 * np.pi) / len(dirs)
+    seen = list(ang)
     new = []
     for i in best:
         for j in range(1, levels + 1):
             for sgn in (-1, 1):
                 a = ang[i] + sgn * d / 2 ** j
+                gap = np.abs(np.angle(np.exp(1j * (np.array(seen) - a))))
+                if gap.min() < 1e-9:
+                    continue
+                seen.append(a)
                 new.append([np.cos(a), np.sin(a)])
     return np.array(new) if new else np.zeros((0, 2))

@@ -81,3 +81,16 @@ def test_refinement_rays_lie_between_neighbours():
     new = refinement_rays(d, [0], levels=2)
     ang = np.sort(np.arctan2(new[:, 1], new[:, 0]))
     assert np.allclose(ang, np.array([-np.pi / 8, -np.pi / 16, np.pi / 16, np.pi / 8]))
+
+
+def test_refinement_rays_are_not_repeated():
+    d = directions(2, 72)
+    new = refinement_rays(d, [19, 18, 16])
+    ang = np.arctan2(new[:, 1], new[:, 0])
+    allang = np.concatenate([np.arctan2(d[:, 1], d[:, 0]), ang])
+    diffs = np.abs(np.angle(np.exp(1j * (allang[:, None] - allang[None, :]))))
+    np.fill_diagonal(diffs, 1.0)
+    assert diffs.min() > 1e-6
+    odd = refinement_rays(directions(2, 8, odd=True), [2], levels=1, odd=True)
+    assert np.allclose(np.sort(np.arctan2(odd[:, 1], odd[:, 0])),
+                       [2 * np.pi / 8 - np.pi / 16, 2 * np.pi / 8 + np.pi / 16])
