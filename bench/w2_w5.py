@@ -72,6 +72,20 @@ def workload(name: str, work: Path) -> tuple[list[str], str]:
     raise SystemExit(f"unknown workload {name!r}")
 
 
+def shown(cmd: list[str], work: Path) -> str:
+    """The command as typed from the repository root (run files as RUN.h5)."""
+    words = []
+    for c in cmd:
+        if c == ROA:
+            c = "roa"
+        elif c.startswith(str(work)):
+            c = "RUN.h5" if c.endswith(".h5") else "derived-" + c.rsplit("derived-", 1)[-1]
+        elif c.startswith(str(ROOT) + os.sep):
+            c = os.path.relpath(c, ROOT)
+        words.append(c)
+    return " ".join(words)
+
+
 def timed(cmd: list[str]) -> dict:
     """Run cmd; wall, CPU (user + system) and peak RSS of that process alone."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
@@ -118,7 +132,7 @@ def run(name: str) -> dict:
         cmd, what = workload(name, work)
         load = os.getloadavg()[0]
         res = {"name": name, "what": what, "load_at_start": load,
-               "command": " ".join(Path(c).name if c == ROA else c for c in cmd), **timed(cmd)}
+               "command": shown(cmd, work), **timed(cmd)}
         out = work / f"{name}.h5"
         res["file_mb"] = out.stat().st_size / 2 ** 20 if out.exists() else None
         if cmd[1] == "scan":
@@ -156,7 +170,7 @@ def render_section(data: dict) -> list[str]:
         spt = r.get("steps_per_trajectory")
         tps = r.get("trajectory_steps_per_cpu_s")
         lines.append(
-            f"| {name}: {r['what']} | `{r['command'].split(' -o ')[0]}` | {r['wall_s']:.1f} | "
+            f"| {name}: {r['what']} | `{r['command']}` | {r['wall_s']:.1f} | "
             f"{r['cpu_s']:.1f} | {'-' if ratio is None else format(ratio, '.2f')} | "
             f"{r.get('trajectories') or '-'} | {'-' if spt is None else format(spt, '.0f')} | "
             f"{'-' if tps is None else format(tps, '.3g')} | {r['peak_rss_mb']:.0f} | "

@@ -24,6 +24,9 @@ from roa_cli.store.trajectories import TrajectorySet, read_index
 
 log = logging.getLogger(__name__)
 
+#: finished rounds reach the disk at least this often (seconds) even if the process is killed
+FLUSH_SECONDS = 10.0
+
 
 @dataclass
 class ScanContext:
@@ -130,6 +133,7 @@ class Scanner:
             s.g.attrs["phi"] = [str(t) for t in (spec.phi_text or ())]
             s.g.attrs["kind"] = "basis" if spec.basis is not None else "expression"
         self.next_id = 0
+        self._flushed = time.monotonic()
         self.rounds = 0
         self.simulated = 0
 
@@ -224,7 +228,12 @@ class Scanner:
         self.group.attrs["R_hat_description"] = (
             "min norm of simulated non-convergent primary functions (def:hat_R_X); NaN: none "
             "found; verdicts counted: " + ", ".join(counted_verdicts(self.count_undecided)))
-        self.f.flush()
+        # an HDF5 flush costs about a second on a large file: make finished rounds durable at
+        # most every FLUSH_SECONDS (Ctrl-C closes the file cleanly and keeps every round)
+        now = time.monotonic()
+        if now - self._flushed >= FLUSH_SECONDS:
+            self.f.flush()
+            self._flushed = now
         return bounds
 
 
