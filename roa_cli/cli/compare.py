@@ -8,7 +8,7 @@ import contextlib
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors
-from roa_cli.cli.options import json_option, verbose_option
+from roa_cli.cli.options import json_option, plots_options, verbose_option
 
 
 @click.command()
@@ -16,10 +16,7 @@ from roa_cli.cli.options import json_option, verbose_option
                 type=click.Path(dir_okay=False, path_type=str))
 @click.option("--labels", default=None, metavar="A,B,...",
               help="Names of the runs in tables and legends (default: the file names).")
-@click.option("--plots", "plots", metavar="DIR", type=click.Path(file_okay=False, path_type=str),
-              default=None, help="Draw the overlays into DIR.")
-@click.option("--format", "fmt", type=click.Choice(["png", "pdf", "svg"]), default="png",
-              show_default=True, help="Figure file format.")
+@plots_options("the overlays")
 @json_option
 @verbose_option
 @handle_errors

@@ -150,3 +150,15 @@ def count_undecided_option(fn):
         "--count-undecided", is_flag=True,
         help="The paper's plain rule: count trajectories still above converged_below at t_end "
              "as non-convergent (default: only 'diverged' and 'escaped').")(fn)
+
+
+def plots_options(what: str):
+    """``--plots DIR`` (``plots``) and ``--format png|pdf|svg`` (``fmt``): where and how the
+    command draws its figures; ``what`` completes the help text ("Draw ... into DIR.")."""
+    def deco(fn):
+        fn = click.option("--format", "fmt", type=click.Choice(["png", "pdf", "svg"]),
+                          default="png", show_default=True, help="Figure file format.")(fn)
+        return click.option("--plots", "plots", metavar="DIR",
+                            type=click.Path(file_okay=False, path_type=str), default=None,
+                            help=f"Draw {what} into DIR.")(fn)
+    return deco

@@ -8,7 +8,7 @@ import time
 import click
 
 from roa_cli.cli.errors import emit_json, handle_errors
-from roa_cli.cli.options import json_option, run_argument, verbose_option
+from roa_cli.cli.options import json_option, plots_options, run_argument, verbose_option
 
 
 def _open(run):
@@ -45,10 +45,7 @@ def report_data(f, plots=None, fmt="png", only=None) -> tuple[dict, object, list
 
 @click.command()
 @run_argument
-@click.option("--plots", "plots", metavar="DIR", type=click.Path(file_okay=False, path_type=str),
-              default=None, help="Draw the paper's figures from what RUN.h5 holds into DIR.")
-@click.option("--format", "fmt", type=click.Choice(["png", "pdf", "svg"]), default="png",
-              show_default=True, help="Figure file format.")
+@plots_options("the paper's figures from what RUN.h5 holds")
 @click.option("--figure", "only", multiple=True,
               type=click.Choice(["scalarExample", "ROA_pixel", "p1_p2_plane", "Secondary",
                                  "limit_cycles", "limit_cycles_norms"]),

@@ -12,7 +12,8 @@ import click
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import (backend_option, families_option, json_option, output_option,
-                                quiet_option, study_argument, t_end_option, verbose_option)
+                                plots_options, quiet_option, study_argument, t_end_option,
+                                verbose_option)
 
 
 def _values(ctx, param, value):
@@ -60,10 +61,7 @@ def _values(ctx, param, value):
 @click.option("--run", "run", metavar="RUN.h5", type=click.Path(dir_okay=False, path_type=str),
               default=None, help="Take the periodic-orbit branches (R_hat^LC) and the target "
                                  "results from this run file (default: SWEEP.h5 itself).")
-@click.option("--plots", "plots", metavar="DIR", type=click.Path(file_okay=False, path_type=str),
-              default=None, help="Draw fig:limit_cycles_norms into DIR.")
-@click.option("--format", "fmt", type=click.Choice(["png", "pdf", "svg"]), default="png",
-              show_default=True, help="Figure file format.")
+@plots_options("fig:limit_cycles_norms")
 @quiet_option
 @json_option
 @verbose_option
