@@ -320,6 +320,8 @@ CONFIGS = {
     "roa-numba-2t": lambda: roa_run("numba", "rk45", 2),
     "roa-numba-1t-c20": lambda: roa_run("numba", "rk45", 1, chunk=20.0),
     "roa-numba-2t-c20": lambda: roa_run("numba", "rk45", 2, chunk=20.0),
+    "roa-numba-tsit5-1t-c20": lambda: roa_run("numba", "tsit5", 1, chunk=20.0),
+    "roa-numba-tsit5-2t-c20": lambda: roa_run("numba", "tsit5", 2, chunk=20.0),
     "roa-numba-bs23-2t": lambda: roa_run("numba", "bs23", 2),
     "roa-numba-rk4-2t": lambda: roa_run("numba", "rk4", 2),
     "jitcdde": jitcdde_run,

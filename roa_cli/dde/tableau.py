@@ -4,9 +4,12 @@ A tableau carries the stages (c, A), the propagated weights b, the error weights
 (None for a fixed-step method) and a continuous extension ``dense`` (s x d): over a step
 [t0, t0 + h], x(t0 + sigma h) = x0 + h * sum_i K_i * sum_j dense[i, j] sigma^(j + 1). The
 engine keeps the past as these step polynomials (sec:SimApproach: the delayed value x(t - tau)
-comes from the dense output). Construction verifies row sums, the order conditions up to
-order 4 (all trees of order <= min(order, 4)), and that the continuous extension reproduces b
-at sigma = 1. Methods are looked up in ``TABLEAUS``.
+comes from the dense output). Construction verifies row sums, the classical order conditions
+of b for every rooted tree of order <= ``order`` (up to 5: 1 + 1 + 2 + 4 + 9 trees), those of
+b_hat = b - e up to ``error_order``, and those of the continuous extension up to
+``dense_order``: sum_i b_i(sigma) Phi_i(t) = sigma^|t| / gamma(t) as a polynomial identity in
+sigma (so it reproduces b at sigma = 1). Residuals are measured against the rounding error of
+evaluating them (coefficients given as 17-digit floats). Methods are looked up in ``TABLEAUS``.
 """
 
 from __future__ import annotations
@@ -36,16 +39,29 @@ class ButcherTableau:
         check(self.A.shape == (s, s) and self.b.shape == (s,), "inconsistent shapes")
         check(np.allclose(np.triu(self.A), 0.0), "A must be strictly lower triangular (explicit)")
         check(np.allclose(self.A.sum(axis=1), self.c, atol=1e-14), "row sums of A must equal c")
-        for cond, value in _order_conditions(self.A, self.b, self.c, min(self.order, 4)):
-            check(abs(value) < 1e-13, f"order condition {cond} fails by {value:.3e}")
+        check(1 <= self.order <= MAX_CHECKED_ORDER and 1 <= self.error_order <= self.order
+              and 1 <= self.dense_order <= self.order,
+              f"orders must satisfy 1 <= dense_order, error_order <= order <= {MAX_CHECKED_ORDER}")
+        for cond, value, bound in _order_conditions(self.A, self.b, self.c, self.order,
+                                                    with_bounds=True):
+            check(abs(value) <= bound, f"order condition {cond} fails by {value:.3e}")
         if self.e is not None:
             check(self.e.shape == (s,), "e must have one weight per stage")
             bhat = self.b - self.e
-            for cond, value in _order_conditions(self.A, bhat, self.c, min(self.error_order, 4)):
-                check(abs(value) < 1e-13, f"embedded order condition {cond} fails by {value:.3e}")
-        check(self.dense.shape[0] == s, "dense output needs one row per stage")
+            for cond, value, bound in _order_conditions(self.A, bhat, self.c, self.error_order,
+                                                        with_bounds=True):
+                check(abs(value) <= bound,
+                      f"embedded order condition {cond} fails by {value:.3e}")
+        check(self.dense.ndim == 2 and self.dense.shape[0] == s,
+              "dense output needs one row per stage")
+        check(self.dense.shape[1] >= self.dense_order,
+              "dense output of order p needs polynomials of degree >= p")
         check(np.allclose(self.dense.sum(axis=1), self.b, atol=1e-13),
               "dense output must reproduce b at sigma = 1")
+        for cond, value, bound in dense_conditions(self.A, self.dense, self.c,
+                                                   self.dense_order, with_bounds=True):
+            check(np.all(np.abs(value) <= bound),
+                  f"dense output condition {cond} fails by {np.max(np.abs(value)):.3e}")
         if self.fsal:
             check(np.allclose(self.A[-1], self.b, atol=1e-15) and self.c[-1] == 1.0,
                   "an FSAL method's last stage must be the propagated solution at c = 1")
@@ -70,21 +86,119 @@ def _require(cond: bool, message: str) -> None:
         raise ValueError(message)
 
 
-def _order_conditions(A, b, c, order):
-    """Residuals of the classical order conditions for all rooted trees up to order 4."""
+#: the order conditions are generated for rooted trees up to this order
+MAX_CHECKED_ORDER = 5
+
+#: a residual passes when |residual| <= _RELTOL * max(1, the same sum in absolute values):
+#: about 50 ulps of the terms, some ten times the worst rounding of 17-digit coefficients and
+#: of the evaluation (the tableaus here stay below 1 ulp); changing one weight by 1e-10 fails
+_RELTOL = 1e-14
+
+
+Tree = tuple   # a rooted tree: the sorted tuple of its root's subtrees; () is the single node
+
+
+def rooted_trees(order: int) -> list[Tree]:
+    """All rooted trees with ``order`` nodes (1, 1, 2, 4, 9, 20, ... : OEIS A000081), each
+    once, in a canonical form; grown from the trees of one node fewer by adding a leaf."""
+    if order < 1:
+        return []
+    level = {()}
+    for _ in range(order - 1):
+        level = {g for t in level for g in _grow(t)}
+    return sorted(level, key=lambda t: (_text(t), t))
+
+
+def _grow(t: Tree):
+    """Every tree obtained from t by attaching one new leaf to one of its nodes."""
+    yield tuple(sorted(t + ((),)))
+    for i, child in enumerate(t):
+        for g in _grow(child):
+            yield tuple(sorted(t[:i] + (g,) + t[i + 1:]))
+
+
+def tree_order(t: Tree) -> int:
+    return 1 + sum(tree_order(ch) for ch in t)
+
+
+def tree_gamma(t: Tree) -> int:
+    """The density gamma(t) = |t| * prod gamma(subtrees): the exact weight is 1 / gamma(t)."""
+    g = tree_order(t)
+    for ch in t:
+        g *= tree_gamma(ch)
+    return g
+
+
+def elementary_weight(A: np.ndarray, c: np.ndarray, t: Tree) -> np.ndarray:
+    """Phi(t) per stage (s,): the product over the subtrees u of (A Phi(u)), a leaf giving c
+    (row sums). The order condition of t reads b . Phi(t) = 1 / gamma(t)."""
+    out = np.ones(c.size)
+    for ch in t:
+        out = out * (c if ch == () else A @ elementary_weight(A, c, ch))
+    return out
+
+
+def _text(t: Tree) -> str:
+    """Phi(t) written with c, A. and *: e.g. c^2*A.c for the tree [t, t, [t]]."""
+    parts = []
+    for ch in sorted(set(t), key=lambda u: (tree_order(u), _text(u))):
+        k = t.count(ch)
+        f = "c" if ch == () else "A." + _wrap(ch)
+        if k > 1:
+            f = (f if f == "c" else f"({f})") + f"^{k}"
+        parts.append(f)
+    return "*".join(parts) if parts else "1"
+
+
+def _wrap(t: Tree) -> str:
+    """Phi(t) as one factor: a product or a power in parentheses."""
+    return _text(t) if len(t) <= 1 else f"({_text(t)})"
+
+
+def _order_conditions(A, b, c, order, with_bounds=False):
+    """Residuals b . Phi(t) - 1 / gamma(t) of the classical order conditions, one per rooted
+    tree of order <= ``order`` (at most MAX_CHECKED_ORDER): a list of (name, residual), or of
+    (name, residual, bound) with the rounding bound of the evaluation."""
+    if order > MAX_CHECKED_ORDER:
+        raise ValueError(f"order conditions are generated up to order {MAX_CHECKED_ORDER}")
     out = []
-    if order >= 1:
-        out.append(("sum b = 1", b.sum() - 1.0))
-    if order >= 2:
-        out.append(("b.c = 1/2", b @ c - 1 / 2))
-    if order >= 3:
-        out.append(("b.c^2 = 1/3", b @ c ** 2 - 1 / 3))
-        out.append(("b.A.c = 1/6", b @ A @ c - 1 / 6))
-    if order >= 4:
-        out.append(("b.c^3 = 1/4", b @ c ** 3 - 1 / 4))
-        out.append(("(b*c).A.c = 1/8", (b * c) @ A @ c - 1 / 8))
-        out.append(("b.A.c^2 = 1/12", b @ A @ c ** 2 - 1 / 12))
-        out.append(("b.A.A.c = 1/24", b @ A @ A @ c - 1 / 24))
+    for q in range(1, order + 1):
+        for t in rooted_trees(q):
+            phi = elementary_weight(A, c, t)
+            name = f"b.{_wrap(t)} = 1/{tree_gamma(t)}"
+            value = float(b @ phi) - 1.0 / tree_gamma(t)
+            if with_bounds:
+                mag = np.abs(b) @ elementary_weight(np.abs(A), np.abs(c), t)
+                out.append((name, value, _RELTOL * max(float(mag), 1.0)))
+            else:
+                out.append((name, value))
+    return out
+
+
+def dense_conditions(A, dense, c, order, with_bounds=False):
+    """Residuals of a continuous extension's order conditions: for every tree t with
+    |t| <= ``order``, sum_i b_i(sigma) Phi_i(t) = sigma^|t| / gamma(t) for all sigma, i.e. the
+    coefficient vector dense^T Phi(t) (d,) must be 1 / gamma(t) at the power |t| and 0 at the
+    others. A list of (name, residual (D,)) or (name, residual, bound (D,)), D = max(d, order)
+    (a power beyond the polynomials' degree has coefficient 0)."""
+    out = []
+    d = dense.shape[1]
+    D = max(d, order)
+    for q in range(1, order + 1):
+        for t in rooted_trees(q):
+            phi = elementary_weight(A, c, t)
+            want = np.zeros(D)
+            want[q - 1] = 1.0 / tree_gamma(t)
+            name = f"b(sigma).{_wrap(t)} = sigma^{q}/{tree_gamma(t)}"
+            value = np.zeros(D)
+            value[:d] = dense.T @ phi
+            value -= want
+            if with_bounds:
+                mag = np.zeros(D)
+                mag[:d] = np.abs(dense).T @ elementary_weight(np.abs(A), np.abs(c), t)
+                out.append((name, value, _RELTOL * np.maximum(mag, 1.0)))
+            else:
+                out.append((name, value))
     return out
 
 
@@ -169,5 +283,54 @@ RK4 = ButcherTableau(
     dense_order=3,
 )
 
+
+def _dec(*texts: str) -> np.ndarray:
+    """Floats from decimal texts (correctly rounded; the texts carry more than 17 digits)."""
+    return np.array([float(x) for x in texts])
+
+
+# Tsitouras 5(4) (Comput. Math. Appl. 62 (2011) 770-775): FSAL, 7 stages, only the first column
+# simplifying assumption (c_i = sum_j a_ij), c_6 = c_7 = 1. b_hat (b_hat_7 = 1/66) is the
+# embedded order-4 solution and e = b - b_hat; the order conditions cannot fix the sign of e
+# (b + e is of order 4 as well) and the error norm does not depend on it. The continuous
+# extension of order 4 is the paper's b_i(theta), expanded in powers of theta (only b_1 has a
+# linear term: the step polynomial starts with slope f0).
+_TS_B = _dec("0.096460766818065229518", "0.01", "0.47988965041449957478",
+             "1.3790085741037418932", "-3.2900695154360806799", "2.3247105240997739824", "0")
+_TS_BHAT = _dec("0.094680755765839458075", "0.0091835655403432530968", "0.48777052842476157079",
+                "1.2342975669304789857", "-2.7077123499835254549", "1.8666284181705870358",
+                "0.015151515151515151515")
+TSIT5 = ButcherTableau(
+    name="tsit5",
+    c=_dec("0", "0.161", "0.327", "0.9", "0.98002554090450968573", "1", "1"),
+    A=np.array([np.zeros(7),
+                np.r_[_dec("0.161"), np.zeros(6)],
+                np.r_[_dec("-0.0084806554923569885444", "0.33548065549235698854"), np.zeros(5)],
+                np.r_[_dec("2.8971530571054934321", "-6.3594484899750748431",
+                           "4.3622954328695814110"), np.zeros(4)],
+                np.r_[_dec("5.3258648284392566044", "-11.748883564062827878",
+                           "7.4955393428898362083", "-0.092495066361755249257"), np.zeros(3)],
+                np.r_[_dec("5.8614554429464200287", "-12.920969317847109292",
+                           "8.1593678985761586432", "-0.071584973281400997225",
+                           "-0.028269050394068382909"), np.zeros(2)],
+                _TS_B]),
+    b=_TS_B,
+    e=_TS_B - _TS_BHAT,
+    order=5, error_order=4, fsal=True,
+    dense=np.array([_dec("1", "-2.7637061972748259113", "2.9132554618219127438",
+                         "-1.0530884977290216"),
+                    _dec("0", "0.13169999999999999727", "-0.22339999999999999818", "0.1017"),
+                    _dec("0", "3.9302962368947515285", "-5.9410338721315047347",
+                         "2.490627285651252793"),
+                    _dec("0", "-12.411077166933676984", "30.338188630282321598",
+                         "-16.54810288924490272"),
+                    _dec("0", "37.509313416511039195", "-88.178904894766401101",
+                         "47.37952196281928122"),
+                    _dec("0", "-27.896526289197287806", "65.091894674793671526",
+                         "-34.87065786149660974"),
+                    _dec("0", "1.5", "-4", "2.5")]),
+    dense_order=4,
+)
+
 #: method name in the study file -> tableau
-TABLEAUS: dict[str, ButcherTableau] = {t.name: t for t in (DP54, BS32, RK4)}
+TABLEAUS: dict[str, ButcherTableau] = {t.name: t for t in (DP54, TSIT5, BS32, RK4)}

@@ -57,7 +57,7 @@ SWEEP_KEYS = ("parameter", "values", "families")
 
 SPACES = ("pc", "quotient", "m2")
 SCHEMES = ("star", "grid", "random")
-METHODS = ("rk45", "bs23", "rk4")
+METHODS = ("rk45", "tsit5", "bs23", "rk4")
 BASIS_KINDS = ("legendre", "bernstein", "trigonometric")
 OUTER_NORMS = (1.0, 2.0, math.inf)
 

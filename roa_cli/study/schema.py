@@ -97,7 +97,7 @@ class ScanSpec:
 class SolverSpec:
     """``solver:`` (sec:SimApproach)."""
 
-    method: str = "rk45"               # rk45 | bs23 | rk4
+    method: str = "rk45"               # rk45 | tsit5 | bs23 | rk4
     rtol: float = 1.0e-6
     atol: float = 1.0e-8
     t_end: float = 2000.0

@@ -21,7 +21,7 @@ from roa_cli.errors import InputError, IntegrationError
 from .conftest import BruteNorm, HandSystem
 from .test_solve import NeverSmall, method_of_steps
 
-METHODS = ["rk45", "bs23", "rk4"]
+METHODS = ["rk45", "tsit5", "bs23", "rk4"]
 YE = math.asin(0.5)
 
 
@@ -139,7 +139,7 @@ def test_scalar_example_verdicts_agree():
         np.testing.assert_allclose(b.r, a.r, rtol=0, atol=1e-10)
 
 
-@pytest.mark.parametrize("method", ["rk45", "bs23"])
+@pytest.mark.parametrize("method", ["rk45", "tsit5", "bs23"])
 def test_two_delays_and_a_sampled_history_with_a_jump(method):
     """Two delays; phi tabulated on 41 nodes with a jump at theta = -1.2 (a repeated node):
     the table lookups are one-sided and the jump seeds breakpoints -1.2 + k1 + 2.5 k2."""

@@ -43,7 +43,7 @@ def tight(method, **kw):
     return SolveOptions(**base)
 
 
-@pytest.mark.parametrize("method", ["rk45", "bs23"])
+@pytest.mark.parametrize("method", ["rk45", "tsit5", "bs23"])
 def test_constant_history_matches_method_of_steps(method):
     sys = HandSystem(lambda x, xd: -xd[0], [1.0])
     tr = integrate(sys, constant_table(np.ones((1, 1)), 1.0), tight(method), NeverSmall())[0]
@@ -53,7 +53,7 @@ def test_constant_history_matches_method_of_steps(method):
     assert tr.verdict == "undecided"
 
 
-@pytest.mark.parametrize("method", ["rk45", "bs23"])
+@pytest.mark.parametrize("method", ["rk45", "tsit5", "bs23"])
 def test_jump_history_uses_left_value(method):
     """phi = at0(theta): 0 on [-1, 0), 1 at 0. Exact: 1 on [0, 1], 2 - t on [1, 2], ..."""
     theta = np.array([-1.0, 0.0, 0.0])

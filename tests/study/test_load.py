@@ -248,7 +248,7 @@ ERRORS = [
      "radius[0] < radius[1]"),
     ("outer: 2 ", "outer: 3 ", StudyError, "outer: 3", "norm.outer", "1, 2 or inf"),
     ("method: rk45", "method: rk5", StudyError, "method: rk5", "solver.method",
-     "not one of rk45, bs23, rk4"),
+     "not one of rk45, tsit5, bs23, rk4"),
     ("scheme: star", "scheme: stars", StudyError, "scheme: stars", "scan.scheme",
      "did you mean 'star'?"),
     ("space: quotient", "space: sobolev", StudyError, "space: sobolev", "norm.space",
