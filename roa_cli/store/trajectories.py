@@ -29,19 +29,24 @@ from roa_cli.store.runfile import TEXT
 
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
+_SAMPLE_CHUNK = 1 << 14           # rows per chunk of the (uncompressed) sample pool
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
 
 
 def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str | None = None,
-                doc: str | None = None):
+                doc: str | None = None, compress: bool = True, chunk: int = _CHUNK):
+    """An extendable dataset (an existing one is returned as it is, whatever its filters).
+    ``compress``: gzip level 4 with shuffle (index tables); off for the sample pool, whose
+    float samples gzip shrinks by only 17 % at 65 MB/s (docs/hdf5-layout.md, File size)."""
     if name in g:
         return g[name]
+    gz = compress and dtype != TEXT
     ds = g.create_dataset(name, shape=(0,) + tuple(shape_tail), maxshape=(None,) + tuple(shape_tail),
-                          dtype=dtype, chunks=(_CHUNK,) + tuple(shape_tail),
-                          compression="gzip" if dtype != TEXT else None,
-                          compression_opts=4 if dtype != TEXT else None, shuffle=dtype != TEXT)
+                          dtype=dtype, chunks=(chunk,) + tuple(shape_tail),
+                          compression="gzip" if gz else None,
+                          compression_opts=4 if gz else None, shuffle=gz)
     if unit:
         ds.attrs["unit"] = unit
     if doc:
@@ -92,8 +97,10 @@ class TrajectorySet:
             "steps": _extendable(t, "steps", dtype="i8", doc="accepted integration steps"),
             "rejected": _extendable(t, "rejected", dtype="i8", doc="rejected integration steps"),
             "n_samples": _extendable(t, "n_samples", dtype="i8", doc="stored samples"),
-            "x": _extendable(s, "x", (n,), dtype=sdt, doc="states x(t_k)"),
-            "r": _extendable(s, "r", dtype=sdt, unit="norm", doc="r(t_k) = ||x_{t_k}||_X"),
+            "x": _extendable(s, "x", (n,), dtype=sdt, doc="states x(t_k)", compress=False,
+                             chunk=_SAMPLE_CHUNK),
+            "r": _extendable(s, "r", dtype=sdt, unit="norm", doc="r(t_k) = ||x_{t_k}||_X",
+                             compress=False, chunk=_SAMPLE_CHUNK),
             "pt": _extendable(pc, "traj", dtype="i8", doc="trajectory row"),
             "pk0": _extendable(pc, "k0", dtype="i8", doc="first sample index (t = k0 * dt)"),
             "pstart": _extendable(pc, "start", dtype="i8", doc="first row in samples/"),
