@@ -125,8 +125,8 @@ def roa_run(backend, method, threads, rtol=C.RTOL, atol=C.ATOL, x0=None, t_end=C
     if backend == "numba":   # time spent inside the kernel calls
         orig = kernel.prepare_kernel
 
-        def timed_prepare(args):
-            f = getattr(kernel, "entry_point", lambda d: d)(orig(args))
+        def timed_prepare(spec, args):
+            f = orig(spec, args)
 
             def call(*a):
                 t = time.perf_counter()

@@ -315,7 +315,11 @@ def test_shapes_are_checked():
 
 
 def test_unreadable_disk_cache_falls_back_to_compiling(monkeypatch, tmp_path, caplog):
+    import os
     import sys
+
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        pytest.skip("NUMBA_CACHE_DIR moves numba's cache files away from ROA_CACHE_DIR")
 
     from roa_cli.expr import codegen
     monkeypatch.setenv("ROA_CACHE_DIR", str(tmp_path))

@@ -37,12 +37,19 @@ basin boundary a verdict can flip: tests/dde/test_kernel.py, docs/benchmarks.md)
 
 Compilation: the right-hand side enters as a first-class function pointer
 (``System.numba_rhs()``, compiled from the validated expression tree by roa_cli.expr.codegen),
-so one compiled kernel serves every system, parameter value and study and lives in numba's
-disk cache (cache=True): it is compiled once per machine (7 to 12 s here) and loaded in well
-under a second by later processes. A variant with the rhs inlined as a compile-time constant was
-measured no faster (the indirect call is a few ns against some 100 ns per stage) and would
-have to be recompiled for every system and parameter value. :data:`COMPILE_LOG` records every
-compilation or cache load (seconds), and it is logged at INFO level.
+and so does the row stepper: :func:`build_kernel` closes the row stepper over the tableau's
+coefficients, the state size n, the number of delays K and the recorded states, which numba
+compiles as constants (loops of known length, unrolled, zero weights dropped: W1's kernel time
+fell by a factor 1.5 to 1.8 against the same code reading them from argument arrays), and the
+parallel driver :func:`_advance_all` calls it through a pointer. Both live in numba's disk
+cache (cache=True; the stepper keyed by its closure constants): the driver is compiled once
+per machine, a stepper once per tableau and shape (3 to 7 s on a quiet machine), and later
+processes load them in well under a second. Every system of the same shape, every parameter
+value and every study shares them (only the small rhs is compiled per system and parameter
+values). Inlining the rhs into the stepper as well was measured 15 to 20 % faster still, but
+the whole stepper would then compile once per system and parameter value (seconds at every
+value of a sweep over tau). :data:`COMPILE_LOG` records every compilation or cache load
+(seconds), and it is logged at INFO level.
 """
 
 from __future__ import annotations
@@ -82,7 +89,8 @@ WHY_NONE, WHY_UNDERFLOW, WHY_DIVERGED, WHY_STEP_LIMIT = 0, 1, 2, 3
 # float parameters (FPAR) and integer parameters (IPAR), by index
 F_RTOL, F_ATOL, F_SAFETY, F_MINF, F_MAXF, F_EXPO, F_CAP, F_TAUMAX, F_TCHUNK, F_DT, F_HFIX = \
     range(11)
-I_K0, I_MAXSTEPS, I_ADAPTIVE, I_FSAL, I_BLOCKS = range(5)
+I_K0, I_MAXSTEPS, I_ADAPTIVE, I_FSAL, I_BLOCKS = range(5)   # ADAPTIVE, FSAL: informational
+# (the compiled kernel takes both from its tableau, see build_kernel)
 
 #: rows are dealt round-robin to this many blocks per thread (load balance in prange)
 BLOCKS_PER_THREAD = 16
@@ -130,304 +138,320 @@ def _compact(ht0, hh, hcoef, count, r, t_cut, hints):
 
 
 # ---------------------------------------------------------------------------------------------
-# one row
+# one row, and all rows, for one tableau and one shape
 
 
-def _advance_row(rhs, r, c, A, bw, ew, dense, delays, hidx, div, bps, theta, tv, ts, ids,
-                 T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
-                 ht0, hh, hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
-                 hints):
-    """Step row r until it passes t_chunk, is decided, or needs a larger record buffer
-    (returns 1 then, with the row's state untouched since its last accepted step)."""
-    rtol, atol = fpar[F_RTOL], fpar[F_ATOL]
-    safety, minf, maxf, expo = fpar[F_SAFETY], fpar[F_MINF], fpar[F_MAXF], fpar[F_EXPO]
-    cap, tau_max, t_chunk, dt, h_fixed = (fpar[F_CAP], fpar[F_TAUMAX], fpar[F_TCHUNK],
-                                          fpar[F_DT], fpar[F_HFIX])
-    k0, max_steps = ipar[I_K0], ipar[I_MAXSTEPS]
-    adaptive, fsal = ipar[I_ADAPTIVE] != 0, ipar[I_FSAL] != 0
+def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal: bool):
+    """The Python source of the kernel for one tableau (c, A, b, e, dense), one state size n,
+    K delays and the recorded states hidx: these are closure constants, so numba compiles
+    loops of known length over known coefficients (unrolled, zero weights dropped) instead of
+    loads from argument arrays, which halves the time per step (docs/engine.md, Compiled
+    kernel). The rhs stays an argument (a function pointer): one compilation serves every
+    system of that shape and every parameter value. Returns the all-rows function for
+    :func:`prepare_kernel` to compile (numba's disk cache keys it by these constants)."""
+    c, A, bw, ew, dense = (np.array(a, dtype=np.float64) for a in (c, A, bw, ew, dense))
+    hidx = np.array(hidx, dtype=np.int64)
     s = c.shape[0]
-    n = y.shape[0]
     nd = dense.shape[1]
-    P = bps.shape[1]
-    M = ht0.shape[1]
-    K = delays.shape[0]
     nh = hidx.shape[0]      # the states that appear delayed: the only ones recorded
-    J = theta.shape[0]
-    end_jump = theta[J - 1] == theta[J - 2]   # a jump at theta = 0
-    row = ids[r]   # the row of the initial table, of the step records, of the breakpoints
-    q = row
-    brow = row if bps.shape[0] > 1 else 0
+    n = int(n)
+    K = int(K)
+    adaptive = bool(adaptive)
+    fsal = bool(fsal)
 
-    t = T[r]
-    hr = H[r]
-    for m in range(n):
-        y[m] = Y[r, m]
-        Ks[0, m] = K1[r, m]
-    fresh = FRESH[r]
-    bp = BP[r]
-    nextk = NEXTK[r]
-    steps = STEPS[r]
-    rej = REJ[r]
-    status = STATUS[r]
-    need = 0
-    for k in range(hints.shape[0]):
-        hints[k] = -1
-    while status == 0 and t < t_chunk:
-        if count[q] >= M:
-            _compact(ht0, hh, hcoef, count, q, t - tau_max, hints)
-            if 4 * count[q] > 3 * M:   # keep a quarter free: few copies per step
-                need = 1
-                break
-        h = hr if hr < cap else cap
-        # skip breakpoints already reached (a step can end on one without landing, and
-        # near-duplicates like 0.3 and 0.30000000000000004 must not cost a zero step)
-        while bp < P and bps[brow, bp] <= t + 1e-12 * (1.0 if t < 1.0 else t):
-            bp += 1
-        bp_next = bps[brow, bp] if bp < P else math.inf
-        land = (t + 1.1 * h >= bp_next) and (bp_next - t <= cap * (1.0 + 1e-12))
-        if land:
-            h = bp_next - t
-        # stages; the first one only when it is not fresh (after a breakpoint, without FSAL)
-        cnt = count[q]
-        for i in range(0 if not fresh else 1, s):
-            for m in range(n):
-                yi[m] = y[m]
-            for j in range(i):
-                a = A[i, j]
-                if a != 0.0:
-                    ha = h * a
-                    for m in range(n):
-                        yi[m] += ha * Ks[j, m]
-            ci = c[i]
-            s_base = t + ci * h
-            left = ci == 1.0
-            # delayed values, as delayed_values(): the table where s < 0 (s <= 0 from the
-            # left), else the record with the last t0 < s (left) or t0 <= s (right). Written
-            # out here: a helper taking these arrays costs more than the lookup itself.
-            for k in range(K):
-                sq = s_base - delays[k]
-                if (sq <= 0.0) if left else (sq < 0.0):
-                    # the initial function, as HistoryTable.evaluate: one-sided at a repeated
-                    # node (a jump), clamped to [-tau_max, 0]
-                    if sq < theta[0]:
-                        sq = theta[0]
-                    lo = 0
-                    hi = J
-                    while lo < hi:
-                        mid = (lo + hi) >> 1
-                        if (theta[mid] < sq) if left else (theta[mid] <= sq):
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    j = lo - 1
-                    if j < 0:
-                        j = 0
-                    if j > J - 2:
-                        j = J - 2
-                    th0 = theta[j]
-                    hs = theta[j + 1] - th0
-                    u = (sq - th0) / hs if hs > 0 else 0.0
-                    u2 = u * u
-                    u3 = u2 * u
-                    w0 = 2 * u3 - 3 * u2 + 1
-                    w1 = (u3 - 2 * u2 + u) * hs
-                    w2 = -2 * u3 + 3 * u2
-                    w3 = (u3 - u2) * hs
-                    if (not left) and end_jump and hs == 0:
-                        for ci_ in range(nh):
-                            m = hidx[ci_]
-                            xd[k, m] = tv[row, J - 1, m]
-                    else:
-                        for ci_ in range(nh):
-                            m = hidx[ci_]
-                            xd[k, m] = (w0 * tv[row, j, m] + w1 * ts[row, j, m]
-                                        + w2 * tv[row, j + 1, m] + w3 * ts[row, j + 1, m])
-                    continue
-                ih = hints[k]
-                if ih < 0:
-                    lo = 0
-                    hi = cnt
-                    while lo < hi:
-                        mid = (lo + hi) >> 1
-                        if (ht0[q, mid] < sq) if left else (ht0[q, mid] <= sq):
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    ih = lo - 1 if lo > 0 else 0
-                else:
-                    if ih > cnt - 1:
-                        ih = cnt - 1
-                    if left:
-                        while ih + 1 < cnt and ht0[q, ih + 1] < sq:
-                            ih += 1
-                        while ih > 0 and not (ht0[q, ih] < sq):
-                            ih -= 1
-                    else:
-                        while ih + 1 < cnt and ht0[q, ih + 1] <= sq:
-                            ih += 1
-                        while ih > 0 and not (ht0[q, ih] <= sq):
-                            ih -= 1
-                hints[k] = ih
-                sigma = (sq - ht0[q, ih]) / hh[q, ih]
-                for ci_ in range(nh):
-                    v = hcoef[q, ih, nd, ci_]
-                    for j in range(nd - 1, -1, -1):
-                        v = v * sigma + hcoef[q, ih, j, ci_]
-                    xd[k, hidx[ci_]] = v
-            rhs(yi, xd, kout)
-            for m in range(n):
-                Ks[i, m] = kout[m]
-        finite = True
+    def advance_row(rhs, r, delays, div, bps, theta, tv, ts, ids,
+                    T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
+                    ht0, hh, hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
+                    hints):
+        """Step row r until it passes t_chunk, is decided, or needs a larger record buffer
+        (returns 1 then, with the row's state untouched since its last accepted step)."""
+        rtol, atol = fpar[F_RTOL], fpar[F_ATOL]
+        safety, minf, maxf, expo = fpar[F_SAFETY], fpar[F_MINF], fpar[F_MAXF], fpar[F_EXPO]
+        cap, tau_max, t_chunk, dt, h_fixed = (fpar[F_CAP], fpar[F_TAUMAX], fpar[F_TCHUNK],
+                                              fpar[F_DT], fpar[F_HFIX])
+        k0, max_steps = ipar[I_K0], ipar[I_MAXSTEPS]
+        P = bps.shape[1]
+        M = ht0.shape[1]
+        J = theta.shape[0]
+        end_jump = theta[J - 1] == theta[J - 2]   # a jump at theta = 0
+        row = ids[r]   # the row of the initial table, step records, breakpoints
+        q = row
+        brow = row if bps.shape[0] > 1 else 0
+
+        t = T[r]
+        hr = H[r]
         for m in range(n):
-            v = y[m]
-            for i in range(s):
-                if bw[i] != 0.0:
-                    v += (h * bw[i]) * Ks[i, m]
-            y1[m] = v
-            if not math.isfinite(v):
-                finite = False
-        fac = 1.0
-        ok = True
-        if adaptive:
-            acc = 0.0
+            y[m] = Y[r, m]
+            Ks[0, m] = K1[r, m]
+        fresh = FRESH[r]
+        bp = BP[r]
+        nextk = NEXTK[r]
+        steps = STEPS[r]
+        rej = REJ[r]
+        status = STATUS[r]
+        pause = 0
+        for k in range(hints.shape[0]):
+            hints[k] = -1
+        while status == 0 and t < t_chunk:
+            if count[q] >= M:
+                _compact(ht0, hh, hcoef, count, q, t - tau_max, hints)
+                if 4 * count[q] > 3 * M:   # keep a quarter free: few copies per step
+                    pause = 1
+                    break
+            h = hr if hr < cap else cap
+            # skip breakpoints already reached (a step can end on one without landing, and
+            # near-duplicates like 0.3 and 0.30000000000000004 must not cost a zero step)
+            while bp < P and bps[brow, bp] <= t + 1e-12 * (1.0 if t < 1.0 else t):
+                bp += 1
+            bp_next = bps[brow, bp] if bp < P else math.inf
+            land = (t + 1.1 * h >= bp_next) and (bp_next - t <= cap * (1.0 + 1e-12))
+            if land:
+                h = bp_next - t
+            # stages; the first one only when it is not fresh (after a breakpoint,
+            # without FSAL)
+            cnt = count[q]
+            for i in range(0 if not fresh else 1, s):
+                for m in range(n):
+                    yi[m] = y[m]
+                for j in range(i):
+                    a = A[i, j]
+                    if a != 0.0:
+                        ha = h * a
+                        for m in range(n):
+                            yi[m] += ha * Ks[j, m]
+                ci = c[i]
+                s_base = t + ci * h
+                left = ci == 1.0
+                # delayed values, as delayed_values(): the table where s < 0 (s <= 0
+                # from the left), else the record with the last t0 < s (left) or
+                # t0 <= s (right). Written
+                # out here: a helper taking these arrays costs more than the lookup itself.
+                for k in range(K):
+                    sq = s_base - delays[k]
+                    if (sq <= 0.0) if left else (sq < 0.0):
+                        # the initial function, as HistoryTable.evaluate: one-sided
+                        # at a repeated
+                        # node (a jump), clamped to [-tau_max, 0]
+                        if sq < theta[0]:
+                            sq = theta[0]
+                        lo = 0
+                        hi = J
+                        while lo < hi:
+                            mid = (lo + hi) >> 1
+                            if (theta[mid] < sq) if left else (theta[mid] <= sq):
+                                lo = mid + 1
+                            else:
+                                hi = mid
+                        j = lo - 1
+                        if j < 0:
+                            j = 0
+                        if j > J - 2:
+                            j = J - 2
+                        th0 = theta[j]
+                        hs = theta[j + 1] - th0
+                        u = (sq - th0) / hs if hs > 0 else 0.0
+                        u2 = u * u
+                        u3 = u2 * u
+                        w0 = 2 * u3 - 3 * u2 + 1
+                        w1 = (u3 - 2 * u2 + u) * hs
+                        w2 = -2 * u3 + 3 * u2
+                        w3 = (u3 - u2) * hs
+                        if (not left) and end_jump and hs == 0:
+                            for ci_ in range(nh):
+                                m = hidx[ci_]
+                                xd[k, m] = tv[row, J - 1, m]
+                        else:
+                            for ci_ in range(nh):
+                                m = hidx[ci_]
+                                xd[k, m] = (w0 * tv[row, j, m] + w1 * ts[row, j, m]
+                                            + w2 * tv[row, j + 1, m]
+                                            + w3 * ts[row, j + 1, m])
+                        continue
+                    ih = hints[k]
+                    if ih < 0:
+                        lo = 0
+                        hi = cnt
+                        while lo < hi:
+                            mid = (lo + hi) >> 1
+                            if (ht0[q, mid] < sq) if left else (ht0[q, mid] <= sq):
+                                lo = mid + 1
+                            else:
+                                hi = mid
+                        ih = lo - 1 if lo > 0 else 0
+                    else:
+                        if ih > cnt - 1:
+                            ih = cnt - 1
+                        if left:
+                            while ih + 1 < cnt and ht0[q, ih + 1] < sq:
+                                ih += 1
+                            while ih > 0 and not (ht0[q, ih] < sq):
+                                ih -= 1
+                        else:
+                            while ih + 1 < cnt and ht0[q, ih + 1] <= sq:
+                                ih += 1
+                            while ih > 0 and not (ht0[q, ih] <= sq):
+                                ih -= 1
+                    hints[k] = ih
+                    sigma = (sq - ht0[q, ih]) / hh[q, ih]
+                    for ci_ in range(nh):
+                        v = hcoef[q, ih, nd, ci_]
+                        for j in range(nd - 1, -1, -1):
+                            v = v * sigma + hcoef[q, ih, j, ci_]
+                        xd[k, hidx[ci_]] = v
+                rhs(yi, xd, kout)
+                for m in range(n):
+                    Ks[i, m] = kout[m]
+            finite = True
             for m in range(n):
-                e = 0.0
+                v = y[m]
                 for i in range(s):
-                    if ew[i] != 0.0:
-                        e += (h * ew[i]) * Ks[i, m]
-                a0 = abs(y[m])
-                a1 = abs(y1[m])
-                scale = atol + rtol * (a0 if a0 >= a1 else a1)
-                z = e / scale
-                acc += z * z
-            en = math.sqrt(acc / n)
-            ok = (en <= 1.0) and finite
-            if not finite:
-                en = np.inf
-            if en == 0.0:
-                fac = maxf
-            else:
-                fac = safety * en ** expo
-                if not math.isfinite(fac):
+                    if bw[i] != 0.0:
+                        v += (h * bw[i]) * Ks[i, m]
+                y1[m] = v
+                if not math.isfinite(v):
+                    finite = False
+            fac = 1.0
+            ok = True
+            if adaptive:
+                acc = 0.0
+                for m in range(n):
+                    e = 0.0
+                    for i in range(s):
+                        if ew[i] != 0.0:
+                            e += (h * ew[i]) * Ks[i, m]
+                    a0 = abs(y[m])
+                    a1 = abs(y1[m])
+                    scale = atol + rtol * (a0 if a0 >= a1 else a1)
+                    z = e / scale
+                    acc += z * z
+                en = math.sqrt(acc / n)
+                ok = (en <= 1.0) and finite
+                if not finite:
+                    en = np.inf
+                if en == 0.0:
+                    fac = maxf
+                else:
+                    fac = safety * en ** expo
+                    if not math.isfinite(fac):
+                        fac = minf
+                if fac < minf:
                     fac = minf
-            if fac < minf:
-                fac = minf
-            if fac > maxf:
-                fac = maxf
-            if not ok and fac > 1.0:
-                fac = 1.0
-        if not ok:   # rejected: shrink, keep the first stage
-            rej += 1
-            hr = h * fac
-            fresh = True
-            at = abs(t)
-            hmin = 16 * _EPS * (at if at > 1.0 else 1.0)
-            if hr < hmin:
+                if fac > maxf:
+                    fac = maxf
+                if not ok and fac > 1.0:
+                    fac = 1.0
+            if not ok:   # rejected: shrink, keep the first stage
+                rej += 1
+                hr = h * fac
+                fresh = True
+                at = abs(t)
+                hmin = 16 * _EPS * (at if at > 1.0 else 1.0)
+                if hr < hmin:
+                    status = 2
+                    TSTOP[r] = t
+                    WHY[r] = WHY_UNDERFLOW
+                    WVAL[r, 0] = hr
+                    WVAL[r, 1] = t
+                continue
+            # accepted: the step polynomial becomes a record
+            t0 = t
+            t1 = bp_next if land else t0 + h
+            slot = count[q]
+            ht0[q, slot] = t0
+            hh[q, slot] = h
+            for m in range(n):
+                coef[0, m] = y[m]
+            for j in range(nd):
+                for m in range(n):
+                    a = 0.0
+                    for i in range(s):
+                        w = dense[i, j]
+                        if w != 0.0:
+                            a += w * Ks[i, m]
+                    coef[j + 1, m] = h * a
+            for j in range(nd + 1):
+                for ci_ in range(nh):
+                    hcoef[q, slot, j, ci_] = coef[j, hidx[ci_]]
+            count[q] = slot + 1
+            t = t1
+            for m in range(n):
+                y[m] = y1[m]
+            steps += 1
+            hr = h * fac if adaptive else h_fixed
+            if land:
+                bp += 1
+            if fsal:
+                for m in range(n):
+                    Ks[0, m] = Ks[s - 1, m]
+                fresh = not land
+            else:
+                fresh = False
+            # output samples k dt in (t0, t1]
+            k_hi = int(math.floor((t1 + 1e-9 * dt) / dt))
+            for kk in range(nextk, k_hi + 1):
+                sigma = (kk * dt - t0) / h
+                col = kk - k0
+                for m in range(n):
+                    v = coef[nd, m]
+                    for j in range(nd - 1, -1, -1):
+                        v = v * sigma + coef[j, m]
+                    buf[r, col, m] = v
+            if k_hi + 1 > nextk:
+                nextk = k_hi + 1
+            # divergence and failure checks on the accepted state
+            bad = False
+            worst = 0
+            wval = -1.0
+            for m in range(n):
+                v = abs(y1[m])
+                if not math.isfinite(v) or v > div[m]:
+                    bad = True
+                z = v / div[m] if math.isfinite(v) else np.inf
+                if z > wval:   # the first largest, as np.argmax
+                    worst = m
+                    wval = z
+            if bad:
+                status = 1
+                TSTOP[r] = t1
+                WHY[r] = WHY_DIVERGED
+                WVAL[r, 0] = worst
+                WVAL[r, 1] = abs(y1[worst])
+                WVAL[r, 2] = t1
+            if steps >= max_steps:
                 status = 2
                 TSTOP[r] = t
-                WHY[r] = WHY_UNDERFLOW
-                WVAL[r, 0] = hr
-                WVAL[r, 1] = t
-            continue
-        # accepted: the step polynomial becomes a record
-        t0 = t
-        t1 = bp_next if land else t0 + h
-        slot = count[q]
-        ht0[q, slot] = t0
-        hh[q, slot] = h
+                WHY[r] = WHY_STEP_LIMIT
+                WVAL[r, 0] = t
+        T[r] = t
+        H[r] = hr
         for m in range(n):
-            coef[0, m] = y[m]
-        for j in range(nd):
-            for m in range(n):
-                a = 0.0
-                for i in range(s):
-                    w = dense[i, j]
-                    if w != 0.0:
-                        a += w * Ks[i, m]
-                coef[j + 1, m] = h * a
-        for j in range(nd + 1):
-            for ci_ in range(nh):
-                hcoef[q, slot, j, ci_] = coef[j, hidx[ci_]]
-        count[q] = slot + 1
-        t = t1
-        for m in range(n):
-            y[m] = y1[m]
-        steps += 1
-        hr = h * fac if adaptive else h_fixed
-        if land:
-            bp += 1
-        if fsal:
-            for m in range(n):
-                Ks[0, m] = Ks[s - 1, m]
-            fresh = not land
-        else:
-            fresh = False
-        # output samples k dt in (t0, t1]
-        k_hi = int(math.floor((t1 + 1e-9 * dt) / dt))
-        for kk in range(nextk, k_hi + 1):
-            sigma = (kk * dt - t0) / h
-            col = kk - k0
-            for m in range(n):
-                v = coef[nd, m]
-                for j in range(nd - 1, -1, -1):
-                    v = v * sigma + coef[j, m]
-                buf[r, col, m] = v
-        if k_hi + 1 > nextk:
-            nextk = k_hi + 1
-        # divergence and failure checks on the accepted state
-        bad = False
-        worst = 0
-        wval = -1.0
-        for m in range(n):
-            v = abs(y1[m])
-            if not math.isfinite(v) or v > div[m]:
-                bad = True
-            z = v / div[m] if math.isfinite(v) else np.inf
-            if z > wval:   # the first largest, as np.argmax
-                worst = m
-                wval = z
-        if bad:
-            status = 1
-            TSTOP[r] = t1
-            WHY[r] = WHY_DIVERGED
-            WVAL[r, 0] = worst
-            WVAL[r, 1] = abs(y1[worst])
-            WVAL[r, 2] = t1
-        if steps >= max_steps:
-            status = 2
-            TSTOP[r] = t
-            WHY[r] = WHY_STEP_LIMIT
-            WVAL[r, 0] = t
-    T[r] = t
-    H[r] = hr
-    for m in range(n):
-        Y[r, m] = y[m]
-        K1[r, m] = Ks[0, m]
-    FRESH[r] = fresh
-    BP[r] = bp
-    NEXTK[r] = nextk
-    STEPS[r] = steps
-    REJ[r] = rej
-    STATUS[r] = status
-    return need
+            Y[r, m] = y[m]
+            K1[r, m] = Ks[0, m]
+        FRESH[r] = fresh
+        BP[r] = bp
+        NEXTK[r] = nextk
+        STEPS[r] = steps
+        REJ[r] = rej
+        STATUS[r] = status
+        return pause
 
-
-_advance_row = _jit()(_advance_row)
+    return advance_row
 
 
 # ---------------------------------------------------------------------------------------------
 # all rows
 
 
-def _advance_all(rhs, c, A, bw, ew, dense, delays, hidx, div, bps, theta, tv, ts, ids,
+def _advance_all(row, rhs, delays, div, bps, theta, tv, ts, ids,
                  T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
-                 ht0, hh, hcoef, count, buf, fpar, ipar):
-    """Every running row (status 0, t < t_chunk) in parallel; returns how many rows paused
-    for a larger record buffer. Rows are dealt round-robin to blocks; a block's scratch is
-    allocated once."""
+                 ht0, hh, hcoef, count, buf, fpar, ipar, s, n, nd):
+    """Every running row (status 0, t < t_chunk) in parallel, each by ``row`` (the compiled
+    advance_row of :func:`build_kernel`, a function pointer like the rhs: the parallel driver
+    is compiled once per machine, the specialised row once per tableau and shape); returns how
+    many rows paused for a larger record buffer. Rows are dealt round-robin to blocks; a
+    block's scratch is allocated once."""
     R = T.shape[0]
-    n = Y.shape[1]
-    s = c.shape[0]
+    K = delays.shape[0]
     nblk = ipar[I_BLOCKS]
     if nblk > R:
         nblk = R
@@ -440,19 +464,17 @@ def _advance_all(rhs, c, A, bw, ew, dense, delays, hidx, div, bps, theta, tv, ts
         y = np.empty(n)
         yi = np.empty(n)
         y1 = np.empty(n)
-        coef = np.empty((dense.shape[1] + 1, n))
-        xd = np.zeros((delays.shape[0], n))   # only the history components are written
+        coef = np.empty((nd + 1, n))
+        xd = np.zeros((K, n))   # only the history components are written
         kout = np.empty(n)
-        hints = np.empty(delays.shape[0], dtype=np.int64)
+        hints = np.empty(K, dtype=np.int64)
         for r in range(blk, R, nblk):
             if STATUS[r] != 0 or not (T[r] < t_chunk):
                 continue
-            need[blk] += _advance_row(rhs, r, c, A, bw, ew, dense, delays, hidx, div, bps,
-                                      theta,
-                                      tv, ts, ids, T, H, Y, K1, FRESH, BP, NEXTK, STATUS,
-                                      TSTOP, STEPS, REJ, WHY, WVAL, ht0, hh, hcoef, count,
-                                      buf, fpar, ipar, Ks, y, yi, y1, coef, xd,
-                                      kout, hints)
+            need[blk] += row(rhs, r, delays, div, bps, theta, tv, ts, ids, T, H, Y, K1,
+                             FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL, ht0, hh,
+                             hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
+                             hints)
     return need.sum()
 
 
@@ -465,33 +487,114 @@ def rhs_type():
     return _nbt.FunctionType(sig)
 
 
-def prepare_kernel(args: tuple):
-    """The kernel compiled for the types of ``args`` (the arguments of :func:`_advance_all`),
-    the rhs typed as a function pointer so that one compilation serves every system and is
-    cached on disk. Compiling, or loading from the cache, is timed in COMPILE_LOG. Under
-    NUMBA_DISABLE_JIT=1 the Python source itself runs (debugging)."""
+def kernel_spec(tab, hidx, n: int, K: int) -> tuple:
+    """What a compiled kernel is specialised to (the arguments of :func:`build_kernel`), as a
+    hashable tuple: the tableau's coefficients, the recorded states, n and K."""
+    e = tab.e if tab.e is not None else np.zeros(tab.stages)
+    as_tuple = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())
+    return (tab.name, tab.stages, tab.dense.shape[1], as_tuple(tab.c), as_tuple(tab.A),
+            as_tuple(tab.b), as_tuple(e), as_tuple(tab.dense),
+            tuple(int(i) for i in hidx), int(n), int(K), bool(tab.adaptive), bool(tab.fsal))
+
+
+def _build_from_spec(spec: tuple):
+    _, s, d, c, A, b, e, dense, hidx, n, K, adaptive, fsal = spec
+    return build_kernel(np.array(c), np.array(A).reshape(s, s), np.array(b), np.array(e),
+                        np.array(dense).reshape(s, d), np.array(hidx, dtype=np.int64), n, K,
+                        adaptive, fsal)
+
+
+def _scratch_types():
+    """Types of a block's scratch arrays (Ks, y, yi, y1, coef, xd, kout, hints)."""
+    v, m = _nbt.float64[::1], _nbt.float64[:, ::1]
+    return (m, v, v, v, m, m, v, _nbt.int64[::1])
+
+
+def _compiled(py, sig, parallel: bool):
+    """njit(sig) with the disk cache (falls back to a per-process compile where there is no
+    writable cache location); returns (dispatcher, seconds, cache_hit)."""
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():   # "first-class function type is experimental"
+        warnings.simplefilter("ignore", numba.NumbaExperimentalFeatureWarning)
+        try:
+            disp = numba.njit(sig, parallel=parallel, cache=True, error_model="numpy")(py)
+        except RuntimeError:
+            disp = numba.njit(sig, parallel=parallel, error_model="numpy")(py)
+    stats = getattr(disp, "stats", None)
+    hit = bool(stats is not None and sum(stats.cache_hits.values()))
+    return disp, time.perf_counter() - t0, hit
+
+
+def prepare_kernel(spec: tuple, args: tuple):
+    """The kernel of ``spec`` (:func:`kernel_spec`) for the types of ``args`` (rhs, delays,
+    div, bps, theta, ..., fpar, ipar: the arguments of ``advance_row`` up to ipar): a callable
+    taking ``args``. Two compiled parts, both in numba's disk cache: the row stepper of
+    :func:`build_kernel`, specialised to the spec (keyed by its closure constants; 3 to 7 s
+    per tableau and shape the first time on this machine), and the parallel driver
+    :func:`_advance_all`, which takes the row stepper and the rhs as function pointers and so
+    is compiled once per machine. Each compilation or cache load is timed in COMPILE_LOG.
+    Under NUMBA_DISABLE_JIT=1 the Python source itself runs (debugging)."""
+    _, s, d = spec[:3]
+    n = spec[9]
     if numba.config.DISABLE_JIT:
-        return _advance_all
-    sig = (rhs_type(),) + tuple(numba.typeof(a) for a in args[1:])
-    disp = _KERNELS.get(sig)
-    if disp is None:
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():   # "first-class function type is experimental"
-            warnings.simplefilter("ignore", numba.NumbaExperimentalFeatureWarning)
-            try:
-                disp = numba.njit(_nbt.int64(*sig), parallel=True, cache=True,
-                                  error_model="numpy")(_advance_all)
-            except RuntimeError:   # no writable cache location: compile for this process
-                disp = numba.njit(_nbt.int64(*sig), parallel=True,
-                                  error_model="numpy")(_advance_all)
-        seconds = time.perf_counter() - t0
-        stats = getattr(disp, "stats", None)
-        hit = bool(stats is not None and sum(stats.cache_hits.values()))
-        COMPILE_LOG.append({"seconds": seconds, "cache_hit": hit})
-        log.info("numba kernel ready in %.2f s (%s)", seconds,
-                 "loaded from the disk cache" if hit else "compiled")
-        _KERNELS[sig] = disp
-    return disp
+        row = _build_from_spec(spec)
+        return lambda *a: _advance_all(row, *a, s, n, d)
+    types = tuple(numba.typeof(a) for a in args[1:])
+    key = (spec, types)
+    hit = _KERNELS.get(key)
+    if hit is not None:
+        return hit
+    row_sig = _nbt.int64(rhs_type(), _nbt.int64, *types, *_scratch_types())
+    row, seconds, cached = _compiled(_build_from_spec(spec), row_sig, parallel=False)
+    _log_compile("row stepper", spec, seconds, cached)
+    dkey = ("driver", types)
+    driver = _KERNELS.get(dkey)
+    if driver is None:
+        drv_sig = _nbt.int64(_nbt.FunctionType(row_sig), rhs_type(), *types,
+                             _nbt.int64, _nbt.int64, _nbt.int64)
+        disp, seconds, cached = _compiled(_advance_all, drv_sig, parallel=True)
+        _log_compile("parallel driver", spec, seconds, cached)
+        driver = _KERNELS[dkey] = entry_point(disp)
+
+    row_ptr = _FunctionPointer(row, row_sig)
+    rhs_sig = rhs_type().signature
+    last = [None, None]   # the last rhs and its pointer (hashing signatures costs ~50 us)
+
+    def kernel(rhs, *a):
+        if rhs is not last[0]:
+            last[0], last[1] = rhs, _FunctionPointer(rhs, rhs_sig)
+        return driver(row_ptr, last[1], *a, s, n, d)
+    _KERNELS[key] = kernel
+    return kernel
+
+
+if HAVE_NUMBA:
+    from numba.core.types.function_type import WrapperAddressProtocol as _WAP
+    from numba.experimental.function_type import _get_wrapper_address
+
+    class _FunctionPointer(_WAP):
+        """A compiled function as a first-class function argument whose address is looked up
+        once: passing the dispatcher itself costs numba some 150 us per call and argument
+        (it resolves the compile result every time), measured against 35 us for the whole
+        call of an idle kernel. Calls go through the function's C wrapper."""
+
+        def __init__(self, disp, sig):
+            self._sig = sig
+            self._addr = _get_wrapper_address(disp, sig)
+            self.dispatcher = disp
+
+        def __wrapper_address__(self):
+            return self._addr
+
+        def signature(self):
+            return self._sig
+
+
+def _log_compile(part: str, spec: tuple, seconds: float, hit: bool) -> None:
+    COMPILE_LOG.append({"part": part, "seconds": seconds, "cache_hit": hit, "method": spec[0],
+                        "n": spec[9], "delays": spec[10]})
+    log.info("numba %s (%s, n = %d, %d delays) ready in %.2f s (%s)", part, spec[0], spec[9],
+             spec[10], seconds, "loaded from the disk cache" if hit else "compiled")
 
 
 def entry_point(disp):
@@ -507,9 +610,9 @@ def entry_point(disp):
         return disp
 
 
-def run_kernel(*args) -> int:
+def run_kernel(spec: tuple, *args) -> int:
     """Compile if needed and call once (the driver keeps the prepared kernel instead)."""
-    return int(prepare_kernel(args)(*args))
+    return int(prepare_kernel(spec, args)(*args))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -541,11 +644,7 @@ class NumbaAdvance:
         self.theta = _c(table.theta, np.float64)
         self.tv = _c(table.values, np.float64)
         self.ts = _c(table.slopes, np.float64)
-        self.c = _c(tab.c, np.float64)
-        self.A = _c(tab.A, np.float64)
-        self.bw = _c(tab.b, np.float64)
-        self.ew = _c(tab.e if tab.e is not None else np.zeros(tab.stages), np.float64)
-        self.dense = _c(tab.dense, np.float64)
+        self.tab = tab
         self.fsal = bool(tab.fsal)
         self.adaptive = bool(tab.adaptive)
         self.calls = 0
@@ -554,9 +653,16 @@ class NumbaAdvance:
     #: the kernel takes per-row breakpoints (B, Q), see solve.row_breakpoints
     row_breakpoints = True
 
-    def make_history(self, rows: int, n: int, degree: int) -> "KernelHistory":
-        """The step records the kernel writes (indexed by trajectory, see KernelHistory)."""
-        return KernelHistory(rows, n, degree, stored=self.hidx.size)
+    def make_history(self, rows: int, n: int, degree: int,
+                     records: int | None = None) -> "KernelHistory":
+        """The step records the kernel writes (indexed by trajectory, see KernelHistory).
+        ``records``: how many records a row needs to cover tau_max, where known (fixed step):
+        the buffer is sized once for it (the kernel compacts at full and pauses above 3/4),
+        instead of growing by doubling copies of every row's records."""
+        capacity = 128
+        if records is not None:
+            capacity = max(capacity, (4 * (int(records) + 2)) // 3 + 8)
+        return KernelHistory(rows, n, degree, stored=self.hidx.size, capacity=capacity)
 
     def __call__(self, tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps,
                  cap, div, tau_max, options, reasons):
@@ -588,13 +694,13 @@ class NumbaAdvance:
         div_a = _c(div, np.float64)
         bps_a = _c(np.atleast_2d(bps), np.float64)   # (B, Q) per row, or (1, Q) shared
         while True:
-            args = (self.rhs, self.c, self.A, self.bw, self.ew, self.dense, delays_a, self.hidx,
-                    div_a,
-                    bps_a, self.theta, self.tv, self.ts, b.ids, b.t, b.h, b.y, b.k1, b.fresh,
-                    b.bp, b.next_k, b.status, b.t_stop, b.steps, b.rejected, why, wval,
-                    hist.t0, hist.h, hist.coef, hist.count, buf, fpar, ipar)
+            args = (self.rhs, delays_a, div_a, bps_a, self.theta, self.tv, self.ts, b.ids, b.t,
+                    b.h, b.y, b.k1, b.fresh, b.bp, b.next_k, b.status, b.t_stop, b.steps,
+                    b.rejected, why, wval, hist.t0, hist.h, hist.coef, hist.count, buf, fpar,
+                    ipar)
             if self._kernel is None:
-                self._kernel = entry_point(prepare_kernel(args))
+                spec = kernel_spec(self.tab, self.hidx, b.y.shape[1], delays_a.size)
+                self._kernel = prepare_kernel(spec, args)
             # blocks are handed out one at a time: a thread that the OS deschedules on a
             # shared machine does not hold back a fixed half of the rows
             with numba.parallel_chunksize(1):

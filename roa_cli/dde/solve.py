@@ -253,7 +253,11 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     b.bp = np.zeros(B, dtype=np.int64)          # next breakpoint (all are > 0)
     b.next_k = np.ones(B, dtype=np.int64)
     # the step records; a compiled backend may bring its own layout (see select_advance)
-    hist = getattr(advance, "make_history", StepHistory)(B, n, tab.dense.shape[1])
+    if hasattr(advance, "make_history"):
+        records = None if tab.adaptive else int(math.ceil(tau_max / min(options.h_fixed, cap)))
+        hist = advance.make_history(B, n, tab.dense.shape[1], records=records)
+    else:
+        hist = StepHistory(B, n, tab.dense.shape[1])
 
     def delayed(rows, s, from_left):
         return delayed_values(hist, table, b.ids, rows, s, from_left)

@@ -206,26 +206,39 @@ def test_rows_land_on_their_own_breakpoints():
 
 
 def test_record_pruning_and_growth_do_not_change_results(monkeypatch):
-    """rk4 at h = 0.05 with tau = 20 needs 400 records per row: starting from 64 slots the
-    kernel prunes and pauses for growth; a buffer large enough never to prune gives the same
-    bits, and the buffer stays near one delay window (memory does not follow t_end)."""
+    """rk4 at h = 0.05 with tau = 20 needs 400 records per row. Sized from that (the default
+    for a fixed step) the buffer never grows; started at 128 slots without the hint, the
+    kernel prunes and pauses for growth; a buffer large enough never to prune: all three give
+    the same bits, and the buffer stays near one delay window (memory does not follow t_end)."""
     x0 = np.array([[0.3, -0.6], [0.5, 0.2]])
     opt = SolveOptions(method="rk4", h_fixed=0.05, t_end=150.0, converged_below=1e-30,
                        escaped_above=1e9)
     seen = {}
     orig = kernel.NumbaAdvance.make_history
+    grown = []
+    orig_grow = kernel.grow_history
+    monkeypatch.setattr(kernel, "grow_history", lambda h: (grown.append(1), orig_grow(h)))
 
-    def spy(self, rows, n, degree):
-        hist = orig(self, rows, n, degree)
-        seen["hist"] = hist
+    def sized(self, rows, n, degree, records=None):
+        seen["records"] = records
+        hist = seen["sized"] = orig(self, rows, n, degree, records=records)
+        return hist
+
+    monkeypatch.setattr(kernel.NumbaAdvance, "make_history", sized)
+    presized = integrate(SWING, constant_table(x0, 20.0), opt, NeverSmall(), backend="numba")
+    assert seen["records"] == 400 and not grown
+    assert seen["sized"].capacity == (4 * 402) // 3 + 8
+
+    def spy(self, rows, n, degree, records=None):
+        hist = seen["hist"] = orig(self, rows, n, degree)   # no hint: 128 slots, then growth
         return hist
 
     monkeypatch.setattr(kernel.NumbaAdvance, "make_history", spy)
     small = integrate(SWING, constant_table(x0, 20.0), opt, NeverSmall(), backend="numba")
-    assert 400 <= seen["hist"].capacity <= 1024
+    assert grown and 400 <= seen["hist"].capacity <= 1024
     assert np.all(seen["hist"].count < seen["hist"].capacity)
 
-    def roomy(self, rows, n, degree):
+    def roomy(self, rows, n, degree, records=None):
         hist = kernel.KernelHistory(rows, n, degree, stored=self.hidx.size, capacity=4096)
         seen["big"] = hist
         return hist
@@ -233,6 +246,8 @@ def test_record_pruning_and_growth_do_not_change_results(monkeypatch):
     monkeypatch.setattr(kernel.NumbaAdvance, "make_history", roomy)
     big = integrate(SWING, constant_table(x0, 20.0), opt, NeverSmall(), backend="numba")
     assert seen["big"].capacity == 4096 and seen["big"].count.max() == 3000
+    for a, b in zip(presized, big):
+        np.testing.assert_array_equal(a.x, b.x)
     for a, b in zip(small, big):
         np.testing.assert_array_equal(a.x, b.x)
 
@@ -245,8 +260,8 @@ def test_only_the_delayed_states_are_recorded(monkeypatch):
     seen = []
     orig = kernel.NumbaAdvance.make_history
 
-    def spy(self, rows, n, degree):
-        hist = orig(self, rows, n, degree)
+    def spy(self, rows, n, degree, records=None):
+        hist = orig(self, rows, n, degree, records=records)
         seen.append(hist)
         return hist
 
