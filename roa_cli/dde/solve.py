@@ -347,9 +347,13 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
             if not b.ids.size:
                 break
             # carry samples beyond the chunk to the front of the buffer (in place: numpy
-            # copies overlapping ranges correctly), the rest is unwritten again
-            buf[:, :extra] = buf[:, L:]
-            buf[:, extra:] = np.nan
+            # copies overlapping ranges correctly), the rest is unwritten again. Columns from
+            # hi on were never written (NaN): only [0, hi) is touched
+            hi = int(b.next_k.max()) - k0 if b.next_k.size else 0
+            hi = min(max(hi, L), L + extra)
+            if hi > L:
+                buf[:, :hi - L] = buf[:, L:hi]
+            buf[:, max(hi - L, 0):hi] = np.nan
             k0 += L
     return collector.trajectories() if collector is not None else None
 
