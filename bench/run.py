@@ -30,17 +30,20 @@ import numpy as np  # noqa: E402
 import common as C  # noqa: E402
 
 ORDER = ["reference", "roa-numpy", "roa-numba-1t", "roa-numba-2t", "roa-numba-1t-c20",
-         "roa-numba-2t-c20", "roa-numba-bs23-2t",
+         "roa-numba-2t-c20", "roa-numba-tsit5-1t-c20", "roa-numba-tsit5-2t-c20",
+         "roa-numba-bs23-2t",
          "roa-numba-rk4-2t", "jitcdde", "scipy-mos", "limit-rk4", "rk4-throughput-1t",
          "rk4-throughput-2t", "compile-cold", "compile-warm"]
 W1_ROWS = ["roa-numba-2t", "roa-numba-1t", "roa-numba-2t-c20", "roa-numba-1t-c20",
-           "roa-numba-bs23-2t", "roa-numba-rk4-2t",
+           "roa-numba-tsit5-2t-c20", "roa-numba-tsit5-1t-c20", "roa-numba-bs23-2t", "roa-numba-rk4-2t",
            "roa-numpy", "jitcdde", "scipy-mos", "limit-rk4"]
 LABELS = {
     "roa-numba-2t": "roa numba rk45, 2 threads",
     "roa-numba-1t": "roa numba rk45, 1 thread",
     "roa-numba-2t-c20": "roa numba rk45, 2 threads, chunk_time 20",
     "roa-numba-1t-c20": "roa numba rk45, 1 thread, chunk_time 20",
+    "roa-numba-tsit5-2t-c20": "roa numba tsit5, 2 threads, chunk_time 20",
+    "roa-numba-tsit5-1t-c20": "roa numba tsit5, 1 thread, chunk_time 20",
     "roa-numba-bs23-2t": "roa numba bs23, 2 threads",
     "roa-numba-rk4-2t": "roa numba rk4 h = 0.05, 2 threads",
     "roa-numpy": "roa numpy rk45 (reference backend)",
@@ -57,8 +60,11 @@ def run_child(name: str, env_extra: dict | None = None) -> dict:
     env.update(env_extra or {})
     config = {"compile-cold": "compile", "compile-warm": "compile"}.get(name, name)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, os.path.join(HERE, "w1.py"), config],
-                          capture_output=True, env=env, text=True)
+    # in an empty directory: jitcdde builds its C module with setuptools in the working
+    # directory, which would read this project's pyproject.toml and refuse it
+    with tempfile.TemporaryDirectory(prefix="roa-bench-") as work:
+        proc = subprocess.run([sys.executable, os.path.join(HERE, "w1.py"), config],
+                              capture_output=True, env=env, text=True, cwd=work)
     elapsed = time.perf_counter() - t0
     if proc.returncode != 0:
         return {"config": name, "error": proc.stderr.strip().splitlines()[-5:],
@@ -180,11 +186,19 @@ def summarize(results: dict) -> dict:
           "roa-numba-2t-c20")
     ratio("roa numba kernel only, 1 thread / fixed-step limit (wall)", "limit-rk4",
           "roa-numba-1t", "kernel_wall_s", "wall_s")
+    ratio("roa numba kernel only, 1 thread, chunk 20 / fixed-step limit (wall)", "limit-rk4",
+          "roa-numba-1t-c20", "kernel_wall_s", "wall_s")
+    ratio("jitcdde / roa numba tsit5 1 thread, chunk 20 (wall)", "roa-numba-tsit5-1t-c20",
+          "jitcdde")
+    ratio("jitcdde / roa numba tsit5 2 threads, chunk 20 (wall)", "roa-numba-tsit5-2t-c20",
+          "jitcdde")
     ratio("roa numpy / roa numba 1 thread (wall)", "roa-numba-1t", "roa-numpy")
     ratio("scipy method of steps / roa numba 1 thread (wall)", "roa-numba-1t", "scipy-mos")
     ratio("steps bs23 / steps rk45", "roa-numba-2t", "roa-numba-bs23-2t",
           "steps_per_trajectory")
     ratio("steps jitcdde / steps roa rk45", "roa-numba-2t", "jitcdde", "steps_per_trajectory")
+    ratio("steps rk45 / steps tsit5", "roa-numba-tsit5-2t-c20", "roa-numba-2t-c20",
+          "steps_per_trajectory")
     through = {}
     for name in ("rk4-throughput-1t", "rk4-throughput-2t"):
         res = results.get(name)
@@ -284,14 +298,17 @@ def render(doc: dict) -> str:
                 lines.append(f"- {key}: failed ({res['error']})")
                 continue
             log = res.get("compile_log") or [{}]
+            parts = "; ".join(
+                f"{e.get('part', 'kernel')} {e.get('seconds', float('nan')):.2f} s "
+                f"({'from the disk cache' if e.get('cache_hit') else 'compiled'})"
+                for e in log)
             lines.append(f"- {key}: first integrate call {res['first_call']:.2f} s "
-                         f"(kernel {log[-1].get('seconds', float('nan')):.2f} s, "
-                         f"{'from the disk cache' if log[-1].get('cache_hit') else 'compiled'}"
-                         f"; generated rhs {res['rhs']:.2f} s).")
+                         f"({parts}; generated rhs {res['rhs']:.2f} s).")
         lines += ["", "The cold run uses an empty NUMBA_CACHE_DIR; the warm run is a second "
-                  "process with the same directory. One compiled kernel serves every system "
-                  "(the right-hand side is a function pointer), so the cold cost is paid once "
-                  "per machine and numba version.", ""]
+                  "process with the same directory. The parallel driver serves every system "
+                  "and is compiled once per machine; the row stepper once per tableau and "
+                  "shape (n, number of delays, delayed states), whatever the system and its "
+                  "parameter values (the right-hand side is a function pointer).", ""]
     w2w5 = os.path.join(HERE, "results", "w2w5-latest.json")
     if os.path.exists(w2w5):
         import w2_w5
