@@ -125,9 +125,14 @@ class Family(abc.ABC):
         P = self.rows(P)
         return self._shape(self._evaluate(_theta2d(theta), P, side, True), P, theta)
 
+    #: subclasses whose _evaluate returns a new float array may have it returned as it is
+    _fresh_evaluate = False
+
     def _shape(self, out, P, theta) -> np.ndarray:
-        J = _theta2d(theta).shape[1]
-        return np.array(np.broadcast_to(out, (P.shape[0], J, self.n)), dtype=float)
+        want = (P.shape[0], _theta2d(theta).shape[1], self.n)
+        if self._fresh_evaluate and out.shape == want and out.dtype == np.float64:
+            return out
+        return np.array(np.broadcast_to(out, want), dtype=float)
 
     @abc.abstractmethod
     def _evaluate(self, theta2d, P, side, deriv) -> np.ndarray:
@@ -180,8 +185,10 @@ class Family(abc.ABC):
             values = np.empty((B, theta.size, n))
             slopes = np.empty((B, theta.size, n))
             for side in SIDES:
-                sel = sides == side
-                if sel.any():
+                sel = np.flatnonzero(sides == side)
+                if sel.size:
+                    if sel[-1] - sel[0] + 1 == sel.size:     # a run of nodes: a slice
+                        sel = slice(int(sel[0]), int(sel[-1]) + 1)
                     values[:, sel] = self.phi(theta[sel], P, side)
                     slopes[:, sel] = self.dphi(theta[sel], P, side)
             self._require_finite(theta, values, P)
@@ -260,8 +267,15 @@ class Family(abc.ABC):
     def norms(self, P, norm: Norm) -> np.ndarray:
         """||phi(.; p)||_X of every row (exact, :meth:`Norm.of_function`) -> (B,)."""
         P = self.rows(P)
+        idx = tuple(int(i) for i in norm.history_idx)
         return norm.of_function(lambda th: self.phi(th, P), self.breaks(P), P.shape[0],
-                                one_sided=lambda th, side: self.phi(th, P, side))
+                                one_sided=lambda th, side: self.phi(th, P, side),
+                                history=lambda th, side: self.states_of(th, P, side, idx))
+
+    def states_of(self, theta, P, side: str, states: tuple[int, ...]) -> np.ndarray:
+        """phi(theta; p)[..., states] (B, J, len(states)), like :meth:`phi` (the same numbers);
+        subclasses may evaluate only those states. The result may be a read-only view."""
+        return self.phi(theta, P, side)[..., list(states)]
 
 
 def _repair_slopes(theta, values, slopes) -> np.ndarray:
@@ -317,6 +331,8 @@ class _Roots:
 class ExprFamily(Family):
     """A family given by one expression tree per state (FamilySpec.phi)."""
 
+    _fresh_evaluate = True          # _evaluate stacks new columns
+
     def __init__(self, spec, system):
         super().__init__(spec.name, spec.params, system.states, system.tau_max)
         if spec.phi is None or len(spec.phi) != self.n:
@@ -346,6 +362,8 @@ class ExprFamily(Family):
                                 kinks.append(Bin("-", node.args[i], node.args[j]))
         kinks = list(dict.fromkeys(kinks))
         self._variables = ("theta",) + self.params + tuple(s.var for s in self.switches)
+        self._trees, self._values = trees, values
+        self._states_fns: dict[tuple[int, ...], object] = {}
         self._phi_fn = compile_numpy_many(trees, self._variables, values)
         self._dphi_fn = compile_numpy_many(dtrees, self._variables, values)
         self._arg_fns = [compile_numpy_many([s.arg], self._variables, values)
@@ -511,6 +529,25 @@ class ExprFamily(Family):
         return left, right
 
     # -- evaluation ------------------------------------------------------------------------
+    def states_of(self, theta, P, side: str, states: tuple[int, ...]) -> np.ndarray:
+        """Only the trees of ``states`` are evaluated (each tree's operations are those of
+        :meth:`phi`, so the numbers are the same)."""
+        if side not in SIDES:
+            raise ValueError(f"side must be one of {SIDES}")
+        states = tuple(int(i) for i in states)
+        fn = self._states_fns.get(states)
+        if fn is None:
+            fn = compile_numpy_many([self._trees[i] for i in states], self._variables,
+                                    self._values)
+            self._states_fns[states] = fn
+        P = self.rows(P)
+        th = _theta2d(theta)
+        ctx, _ = self._context(P)
+        cols = fn(*self._args(th, P, ctx, None, side))
+        out = cols[0][..., None] if len(cols) == 1 else np.stack(cols, axis=-1)
+        want = (P.shape[0], th.shape[1], len(states))
+        return out if out.shape == want else np.broadcast_to(out, want)
+
     def _evaluate(self, theta2d, P, side, deriv):
         ctx, _ = self._context(P)
         args = self._args(theta2d, P, ctx, None, side)

@@ -71,9 +71,9 @@ def euclid(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if len(idx) == 0:
         return np.zeros(x.shape[:-1])
+    if len(idx) == 1:
+        return np.abs(x[..., idx[0]])
     sub = x[..., idx]
-    if sub.shape[-1] == 1:
-        return np.abs(sub[..., 0])
     with np.errstate(over="ignore", invalid="ignore"):
         return np.hypot.reduce(sub, axis=-1)
 
@@ -120,11 +120,18 @@ def _call(phi: PhiCallable, theta: np.ndarray, batch: int, n: int) -> np.ndarray
 
 
 def _golden_max(f: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray,
-                scale: float) -> np.ndarray:
+                scale: float, depth: int = 4) -> np.ndarray:
     """Elementwise max of f on brackets [lo, hi] by golden-section search (vectorised).
 
     Returns the largest value f took at any evaluated point (a lower bound of the bracket's
     max that converges to it for a unimodal f). ``scale`` sets the stopping width.
+
+    Where numba is, f is called once per ``depth`` iterations: the points of the next
+    ``depth`` iterations on every outcome of their comparisons (2^depth - 1 per bracket) are
+    evaluated together, then the iterations are replayed on the values (both steps
+    compiled). The points, comparisons and result are those of the one call per iteration
+    of the numpy loop, bit for bit, for any f whose value at a point does not depend on the
+    other points of the call (tests/test_norms.py pins it).
     """
     r = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = lo.copy(), hi.copy()
@@ -133,18 +140,212 @@ def _golden_max(f: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.nd
     fc, fd = f(c), f(d)
     best = np.fmax(fc, fd)
     stop = 4.0 * np.spacing(max(scale, 1e-300))
-    for _ in range(_GOLDEN_ITERS):
-        if np.all(b - a <= stop):
+    points = _jitted(_golden_points_loop)
+    replay = _jitted(_golden_replay_loop)
+    if points is None or replay is None or a.ndim == 0:
+        for _ in range(_GOLDEN_ITERS):
+            if np.all(b - a <= stop):
+                break
+            left = fc >= fd                      # keep [a, d]; else keep [c, b]
+            b = np.where(left, d, b)
+            a = np.where(left, a, c)
+            new = np.where(left, b - r * (b - a), a + r * (b - a))
+            fnew = f(new)
+            c, d = np.where(left, new, d), np.where(left, c, new)
+            fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
+            best = np.fmax(best, fnew)
+        return best
+    shape = a.shape
+    state = [np.array(v, dtype=float).reshape(-1) for v in (a, b, c, d, fc, fd, best)]
+    done = 0
+    while done < _GOLDEN_ITERS:
+        if np.all(state[1] - state[0] <= stop):
             break
-        left = fc >= fd                      # keep [a, d]; else keep [c, b]
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        new = np.where(left, b - r * (b - a), a + r * (b - a))
-        fnew = f(new)
-        c, d = np.where(left, new, d), np.where(left, c, new)
-        fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
-        best = np.fmax(best, fnew)
-    return best
+        k = min(depth, _GOLDEN_ITERS - done)
+        pts = np.empty((state[0].size, 2 ** k - 1))
+        points(*state[:6], k, r, pts)
+        vals = np.asarray(f(pts.reshape(shape[0], -1)), dtype=float).reshape(pts.shape)
+        steps = int(replay(np.ascontiguousarray(vals), *state, k, r, stop))
+        done += steps
+        if steps < k:
+            break
+    return state[6].reshape(shape)
+
+
+def _golden_points_loop(a, b, c, d, fc, fd, k, r, pts):
+    """The points of the next k golden-section iterations on every branch, compiled: level
+    j has 2^j points (from column 2^j - 1 of pts); its branch q splits into 2q (keep
+    [a, d]) and 2q + 1 (keep [c, b]) at level j + 1; level 0 follows fc >= fd. The
+    arithmetic of _golden_max's numpy loop."""
+    n = a.shape[0]
+    m = 1 << max(k - 1, 0)
+    sa, sb, sc, sd = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    ta, tb, tc, td = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for i in range(n):
+        sa[0], sb[0], sc[0], sd[0] = a[i], b[i], c[i], d[i]
+        nin = 1
+        for j in range(k):
+            off = (1 << j) - 1
+            nout = 0
+            for q in range(nin):
+                for side in range(1 if j == 0 else 2):
+                    left = (fc[i] >= fd[i]) if j == 0 else (side == 0)
+                    if left:
+                        Bn, An = sd[q], sa[q]
+                        new = Bn - r * (Bn - An)
+                        Cn, Dn = new, sc[q]
+                    else:
+                        Bn, An = sb[q], sc[q]
+                        new = An + r * (Bn - An)
+                        Cn, Dn = sd[q], new
+                    o = 0 if j == 0 else 2 * q + side
+                    pts[i, off + o] = new
+                    ta[o], tb[o], tc[o], td[o] = An, Bn, Cn, Dn
+                    nout += 1
+            if j + 1 < k:
+                for q in range(nout):
+                    sa[q], sb[q], sc[q], sd[q] = ta[q], tb[q], tc[q], td[q]
+            nin = nout
+
+
+def _golden_replay_loop(vals, a, b, c, d, fc, fd, best, k, r, stop):
+    """Replay k golden-section iterations on the values of their points (vals from
+    _golden_points_loop), in place, as _golden_max's one-call-per-iteration loop: the
+    comparisons fc >= fd, np.where, np.fmax; stops before an iteration when every bracket
+    is narrower than ``stop``. Returns the iterations done."""
+    n = a.shape[0]
+    branch = np.zeros(n, dtype=np.int64)
+    for j in range(k):
+        if j:
+            narrow = True
+            for i in range(n):
+                if not (b[i] - a[i] <= stop):
+                    narrow = False
+                    break
+            if narrow:
+                return j
+        off = (1 << j) - 1
+        for i in range(n):
+            left = fc[i] >= fd[i]
+            if j:
+                branch[i] = 2 * branch[i] + (0 if left else 1)
+            if left:
+                b[i] = d[i]
+                new = b[i] - r * (b[i] - a[i])
+            else:
+                a[i] = c[i]
+                new = a[i] + r * (b[i] - a[i])
+            fnew = vals[i, off + branch[i]]
+            if left:
+                c[i], d[i] = new, c[i]
+                fc[i], fd[i] = fnew, fc[i]
+            else:
+                c[i], d[i] = d[i], new
+                fc[i], fd[i] = fd[i], fnew
+            if not (best[i] >= fnew or fnew != fnew):      # np.fmax(best, fnew)
+                best[i] = fnew
+    return k
+
+
+#: compiled helpers (numba) where available; False forces the numpy reference paths (tests)
+COMPILED = True
+_JITTED: dict = {}
+
+
+#: the loop over rows of the parallel helpers: numba.prange once numba is imported
+_prange = range
+
+
+def _jitted(fn, parallel: bool = False):
+    """``fn`` compiled by numba (cached on disk), or None without numba or with COMPILED off.
+    ``parallel``: its ``_prange`` loop is spread over numba's threads."""
+    global _prange
+    if not COMPILED:
+        return None
+    name = fn.__name__
+    if name not in _JITTED:
+        try:
+            import numba
+        except ImportError:   # pragma: no cover - numba missing
+            _JITTED[name] = None
+        else:
+            _prange = numba.prange
+            _JITTED[name] = numba.njit(cache=True, error_model="numpy", parallel=parallel)(fn)
+    return _JITTED[name]
+
+
+def _grid_candidates_loop(vals, first, last, coords, best, lo, hi, ok):
+    """The compiled _grid_candidates: one pass per row (same selection as the numpy path)."""
+    B, G = vals.shape
+    C = lo.shape[1]
+    topv = np.empty(C)
+    topk = np.empty(C, dtype=np.int64)
+    for b in range(B):
+        for i in range(C):
+            topv[i] = -np.inf
+            topk[i] = 0
+        m = -np.inf
+        nan = False
+        for g in range(G):
+            v = vals[b, g]
+            if v != v:
+                nan = True
+                continue
+            if v > m:
+                m = v
+            if not first[g] and not v >= vals[b, g - 1]:
+                continue
+            if not last[g] and not v >= vals[b, g + 1]:
+                continue
+            if v > topv[C - 1]:                 # strictly: equal values keep the smaller g
+                j = C - 1
+                while j > 0 and v > topv[j - 1]:
+                    topv[j] = topv[j - 1]
+                    topk[j] = topk[j - 1]
+                    j -= 1
+                topv[j] = v
+                topk[j] = g
+        best[b] = np.nan if nan else m
+        for i in range(C):
+            k = topk[i]
+            good = topv[i] > -np.inf and topv[i] < np.inf
+            ok[b, i] = good
+            if not good:
+                lo[b, i] = coords[k]
+                hi[b, i] = coords[k]
+                continue
+            lo[b, i] = coords[k] if first[k] else coords[max(k - 1, 0)]
+            hi[b, i] = coords[k] if last[k] else coords[min(k + 1, G - 1)]
+
+
+def _grid_candidates(vals: np.ndarray, first: np.ndarray, last: np.ndarray,
+                     coords: np.ndarray, C: int):
+    """Grid stage of the sup of a function: vals (B, G) on the grid coords (G,) cut into
+    pieces (``first``/``last`` mark each piece's ends) -> best (B,) the grid maximum (NaN if
+    a value is NaN, as np.max), and per row the C largest local maxima inside their pieces
+    (ties to the smaller index) as brackets lo, hi (B, C) of the neighbouring grid points,
+    ``ok`` (B, C) False where a row has fewer finite local maxima (lo = hi there)."""
+    B, G = vals.shape
+    lo, hi = np.empty((B, C)), np.empty((B, C))
+    ok = np.empty((B, C), dtype=bool)
+    fn = _jitted(_grid_candidates_loop)
+    if fn is not None:
+        best = np.empty(B)
+        fn(np.ascontiguousarray(vals), first, last, coords, best, lo, hi, ok)
+        return best, lo, hi, ok
+    best = np.max(vals, axis=1)
+    neg = -np.inf
+    with np.errstate(invalid="ignore"):
+        prev = np.where(first[None, :], neg, np.roll(vals, 1, axis=1))
+        nxt = np.where(last[None, :], neg, np.roll(vals, -1, axis=1))
+        cand = np.where((vals >= prev) & (vals >= nxt), vals, neg)
+    k = np.argsort(-cand, axis=1, kind="stable")[:, :C]
+    ok = np.isfinite(np.take_along_axis(cand, k, axis=1))
+    lo = np.where(first[k], coords[k], coords[np.maximum(k - 1, 0)])
+    hi = np.where(last[k], coords[k], coords[np.minimum(k + 1, G - 1)])
+    lo = np.where(ok, lo, coords[k])
+    hi = np.where(ok, hi, coords[k])
+    return best, lo, hi, ok
 
 
 # ----------------------------------------------------------------------------------------------
@@ -215,11 +416,14 @@ def _poly_roots_real_part(coef: np.ndarray) -> np.ndarray:
     return out
 
 
-def cubic_norm_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def cubic_norm_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   crit: Optional[np.ndarray] = None) -> np.ndarray:
     """max over u in [lo, hi] of ||p(u)||_2 for cubics p with coefficients a (4, M, c).
 
     Exact up to rounding: the candidates are lo, hi and the critical points of ||p||^2 in
     [lo, hi], from the derivative's roots (a quadratic for c = 1, a quintic otherwise).
+    ``crit`` (M, D): those roots if already known (:func:`critical_points` of the same
+    cubics; they do not depend on lo and hi).
     """
     _, M, c = a.shape
     if M == 0:
@@ -229,33 +433,124 @@ def cubic_norm_max(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     # (tests/test_norms.py pins it against the general path)
     const = np.all(a[1:] == 0.0, axis=(0, 2))
     if not const.any():
-        return _cubic_norm_max_general(a, lo, hi)
+        return _cubic_norm_max_general(a, lo, hi, crit)
     out = euclid(a[0], np.arange(c))
     if not const.all():
         rest = np.flatnonzero(~const)
         lo, hi = np.broadcast_to(lo, (M,)), np.broadcast_to(hi, (M,))
-        out[rest] = _cubic_norm_max_general(a[:, rest], lo[rest], hi[rest])
+        out[rest] = _cubic_norm_max_general(a[:, rest], lo[rest], hi[rest],
+                                            None if crit is None else crit[rest])
     return out
 
 
-def _cubic_norm_max_general(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """cubic_norm_max from the candidates of every cubic (no constant shortcut)."""
+def critical_points(a: np.ndarray) -> np.ndarray:
+    """Real parts of the critical points of ||p(u)||_2^2 for cubics a (4, M, c) -> (M, D),
+    nan-padded (D = 2 for c = 1, 5 otherwise)."""
     _, M, c = a.shape
     if c == 1:
         s = a[:, :, 0]
-        crit = _quadratic_roots(3.0 * s[3], 2.0 * s[2], s[1])
-    else:
-        q = np.zeros((M, 7))
-        for i in range(4):
-            for j in range(4):
-                q[:, i + j] += np.sum(a[i] * a[j], axis=-1)
-        dq = q[:, 1:] * np.arange(1, 7)
-        crit = _poly_roots_real_part(dq)
+        return _quadratic_roots(3.0 * s[3], 2.0 * s[2], s[1])
+    q = np.zeros((M, 7))
+    for i in range(4):
+        for j in range(4):
+            q[:, i + j] += np.sum(a[i] * a[j], axis=-1)
+    dq = q[:, 1:] * np.arange(1, 7)
+    return _poly_roots_real_part(dq)
+
+
+def _cubic_norm_max_general(a: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                            crit: Optional[np.ndarray] = None) -> np.ndarray:
+    """cubic_norm_max from the candidates of every cubic (no constant shortcut)."""
+    _, M, c = a.shape
+    if crit is None:
+        crit = critical_points(a)
     crit = np.where(np.isfinite(crit), crit, lo[:, None])
     u = np.concatenate((lo[:, None], hi[:, None], np.clip(crit, lo[:, None], hi[:, None])),
                        axis=1)
     vals = euclid(_cubic_eval(a, u), np.arange(c))
     return np.max(vals, axis=1)
+
+
+def _window_sup_c1_loop(v, sl, theta, jk, uk, seg, part):
+    """Norm._segment_sup and the partial-segment maxima of Norm.initial_window for one
+    history component, compiled: v, sl (B, J) its table values and slopes on the nodes theta
+    (J,), window starts in segment jk (K,) at fraction uk (K,) -> seg (B, J - 1) the max of
+    |p| on each segment's cubic, part (B, K) on [uk, 1] of segment jk. Operation for
+    operation the numpy path: hermite_coefficients, the constant shortcut of cubic_norm_max,
+    the roots of _quadratic_roots, the candidates lo, hi and the roots (non-finite ones -> lo)
+    clipped to [lo, hi], |Horner|, the max propagating NaN as np.max."""
+    B, J = v.shape
+    S = J - 1
+    K = jk.shape[0]
+    for b in range(B):
+        for t in range(S + K):
+            if t < S:
+                j, lo = t, 0.0
+            else:
+                j, lo = jk[t - S], uk[t - S]
+            h = theta[j + 1] - theta[j]
+            if t < S and h == 0.0:                 # a jump: the norm of its right value
+                seg[b, j] = abs(v[b, j + 1])
+                continue
+            y0, y1 = v[b, j], v[b, j + 1]
+            a1, hf1 = h * sl[b, j], h * sl[b, j + 1]
+            a2 = -3.0 * y0 - 2.0 * a1 + 3.0 * y1 - hf1
+            a3 = 2.0 * y0 + a1 - 2.0 * y1 + hf1
+            if a1 == 0.0 and a2 == 0.0 and a3 == 0.0:
+                best = abs(y0)
+            else:
+                A = 3.0 * a3
+                Bq = 2.0 * a2
+                scale = abs(A) + abs(Bq) + abs(a1)
+                disc = Bq * Bq - 4.0 * A * a1
+                d0 = disc if (disc >= 0.0 or disc != disc) else 0.0   # np.maximum(disc, 0)
+                sq = math.sqrt(d0) if d0 == d0 else d0
+                q = -0.5 * (Bq + (sq if Bq >= 0 else -sq))
+                if abs(A) > 1e-14 * scale:
+                    if disc >= 0:
+                        r1 = q / A
+                        r2 = a1 / q
+                    else:
+                        r1 = -Bq / (2.0 * A)
+                        r2 = r1
+                else:
+                    r1 = -a1 / Bq
+                    r2 = np.nan
+                best = 0.0
+                for i in range(4):
+                    if i == 0:
+                        u = lo
+                    elif i == 1:
+                        u = 1.0
+                    else:
+                        u = r1 if i == 2 else r2
+                        if not (u - u == 0.0):          # not finite: lo
+                            u = lo
+                        u = u if u >= lo else lo        # np.clip(u, lo, hi)
+                        u = u if u <= 1.0 else 1.0
+                    val = abs(y0 + u * (a1 + u * (a2 + u * a3)))
+                    if val != val:
+                        best = val
+                        break
+                    if i == 0 or val > best:
+                        best = val
+            if t < S:
+                seg[b, j] = best
+            else:
+                part[b, t - S] = best
+
+
+def _window_sup_c1(v, sl, theta, jk, uk):
+    """(seg, part) of _window_sup_c1_loop, or None without the compiled helper."""
+    fn = _jitted(_window_sup_c1_loop)
+    if fn is None:
+        return None
+    B, J = v.shape
+    seg, part = np.empty((B, J - 1)), np.empty((B, jk.size))
+    fn(np.ascontiguousarray(v, dtype=float), np.ascontiguousarray(sl, dtype=float),
+       np.ascontiguousarray(theta, dtype=float), np.ascontiguousarray(jk, dtype=np.int64),
+       np.ascontiguousarray(uk, dtype=float), seg, part)
+    return seg, part
 
 
 _GL4_X, _GL4_W = np.polynomial.legendre.leggauss(4)
@@ -381,20 +676,25 @@ class Norm(abc.ABC):
 
     # -- callables -------------------------------------------------------------------------
     def of_function(self, phi: PhiCallable, breaks: np.ndarray, batch: int, *,
-                    one_sided: Optional[OneSided] = None, grid: int = 4096) -> np.ndarray:
+                    one_sided: Optional[OneSided] = None, grid: int = 4096,
+                    history: Optional[OneSided] = None) -> np.ndarray:
         """The norm of B initial functions given as a vectorised callable -> (B,).
 
         ``phi(theta)``: theta (J,) shared by all rows or (B, J) one row of times per function
         -> (B, J, n), the point values of phi. ``breaks``: the theta where phi may jump (0 may
         be among them). ``one_sided(theta (J,), side)`` with side "left"/"right", if given,
         returns the one-sided limits phi(theta-) / phi(theta+); otherwise they are taken at
-        theta -/+ eps, eps = 64 ulp(max(tau_max, 1)).
+        theta -/+ eps, eps = 64 ulp(max(tau_max, 1)). ``history(theta, side)``, if given,
+        returns only the history components phi[..., history_idx] (B, J, len(history_idx))
+        for side "point", "left" or "right": the same numbers as phi and one_sided there, for
+        less work (the history part never needs the other states).
 
         sup: the maximum of ||phi^I|| over a grid of about ``grid`` points split at the breaks
         (with the one-sided limits at both ends of each piece and the point values at the
         breaks and at 0), then a golden-section refinement of the best grid local maxima of
-        each row. l2: composite 20-point Gauss-Legendre on each piece between breaks, panels
-        doubled until two successive results agree to 1e-13.
+        each row (the ``_CANDIDATES`` largest, ties to the smaller theta). l2: composite
+        20-point Gauss-Legendre on each piece between breaks, panels doubled until two
+        successive results agree to 1e-13.
         """
         B, n = int(batch), self.n
         phi0 = _call(phi, np.zeros(1), B, n)[:, 0, :]
@@ -403,11 +703,33 @@ class Norm(abc.ABC):
             hist = np.zeros(B)
         elif self.tau_max == 0.0:
             hist = self.history_values(phi0) if self.history_kind == "sup" else np.zeros(B)
-        elif self.history_kind == "sup":
-            hist = self._sup_of_function(phi, breaks, B, one_sided, grid)
         else:
-            hist = np.sqrt(self._l2_of_function(phi, breaks, B))
+            hv = self._history_of(phi, one_sided, history, B)
+            if self.history_kind == "sup":
+                hist = self._sup_of_function(hv, breaks, B, grid)
+            else:
+                hist = np.sqrt(self._l2_of_function(hv, breaks, B))
         return self.combine(hist, point)
+
+    def _history_of(self, phi, one_sided, history, B):
+        """hv(theta, side) -> (B, J) ||phi^I|| at theta (side "point", or the one-sided limits
+        "left"/"right"; None for those when neither one_sided nor history is given)."""
+        n = self.n
+        if history is not None:
+            c = len(self.history_idx)
+            sub = np.arange(c)
+
+            def hv(theta, side="point"):
+                return euclid(_call(lambda th: history(th, side), theta, B, c), sub)
+            return hv
+
+        def hv(theta, side="point"):
+            if side == "point":
+                return self.history_values(_call(phi, theta, B, n))
+            if one_sided is None:
+                return None
+            return self.history_values(_call(lambda th: one_sided(th, side), theta, B, n))
+        return hv
 
     def _knots(self, breaks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tau = self.tau_max
@@ -418,11 +740,10 @@ class Norm(abc.ABC):
                                    [np.any(b == 0.0)]))
         return knots, is_break
 
-    def _sup_of_function(self, phi, breaks, B, one_sided, grid) -> np.ndarray:
-        n, tau = self.n, self.tau_max
+    def _sup_of_function(self, hv, breaks, B, grid) -> np.ndarray:
+        tau = self.tau_max
         knots, is_break = self._knots(breaks)
         eps = 64.0 * np.spacing(max(tau, 1.0))
-        hv = self.history_values
 
         thetas, piece_of = [], []
         for i in range(knots.size - 1):
@@ -442,47 +763,30 @@ class Norm(abc.ABC):
         left_lim = last & is_break[piece + 1]          # the piece ends at a break: phi(b-)
         plain = ~(right_lim | left_lim)
         vals = np.empty((B, theta.size))
-        vals[:, plain] = hv(_call(phi, theta[plain], B, n))
+        vals[:, plain] = hv(theta[plain])
         coords = theta.copy()
         for mask, side, shift in ((right_lim, "right", eps), (left_lim, "left", -eps)):
             if not mask.any():
                 continue
-            if one_sided is not None:
-                vals[:, mask] = hv(_call(lambda th: one_sided(th, side), theta[mask], B, n))
-            else:
+            lim = hv(theta[mask], side)
+            if lim is None:
                 shifted = theta[mask] + shift
                 coords[mask] = shifted
-                vals[:, mask] = hv(_call(phi, shifted, B, n))
-        best = np.max(vals, axis=1)
+                lim = hv(shifted)
+            vals[:, mask] = lim
+        # the grid maximum and the best grid local maxima of each row, with their brackets
+        C = min(_CANDIDATES, theta.size)
+        best, lo, hi, ok = _grid_candidates(vals, first, last, coords, C)
         # point values at the breaks and at 0
         pts = np.unique(np.concatenate((knots[is_break], [0.0])))
-        best = np.fmax(best, np.max(hv(_call(phi, pts, B, n)), axis=1))
-
-        # refine the best grid local maxima of each row inside their pieces
-        G = theta.size
-        neg = -np.inf
-        prev = np.where(first[None, :], neg, np.roll(vals, 1, axis=1))
-        nxt = np.where(last[None, :], neg, np.roll(vals, -1, axis=1))
-        cand = np.where((vals >= prev) & (vals >= nxt), vals, neg)
-        C = min(_CANDIDATES, G)
-        k = np.argpartition(-cand, C - 1, axis=1)[:, :C] if G > C else \
-            np.broadcast_to(np.arange(G), (B, G)).copy()
-        ok = np.isfinite(np.take_along_axis(cand, k, axis=1))
-        lo = np.where(first[k], coords[k], coords[np.maximum(k - 1, 0)])
-        hi = np.where(last[k], coords[k], coords[np.minimum(k + 1, G - 1)])
-        lo = np.where(ok, lo, coords[k])
-        hi = np.where(ok, hi, coords[k])
-
-        def f(th):
-            return hv(_call(phi, th, B, n))
-
-        refined = _golden_max(f, lo, hi, tau)
-        refined = np.where(ok, refined, neg)
+        best = np.fmax(best, np.max(hv(pts), axis=1))
+        # refine the candidates inside their pieces
+        refined = _golden_max(hv, lo, hi, tau)
+        refined = np.where(ok, refined, -np.inf)
         return np.fmax(best, np.max(refined, axis=1))
 
-    def _l2_of_function(self, phi, breaks, B, rtol: float = 1e-13,
+    def _l2_of_function(self, hv, breaks, B, rtol: float = 1e-13,
                         max_panels: int = 1024) -> np.ndarray:
-        n = self.n
         knots, _ = self._knots(breaks)
         xg, wg = np.polynomial.legendre.leggauss(_GL_POINTS)
         panels = 4
@@ -496,7 +800,7 @@ class Norm(abc.ABC):
                 th.append((mid[:, None] + half[:, None] * xg[None, :]).ravel())
                 w.append((half[:, None] * wg[None, :]).ravel())
             theta, weights = np.concatenate(th), np.concatenate(w)
-            h = self.history_values(_call(phi, theta, B, n))
+            h = hv(theta)
             with np.errstate(over="ignore", invalid="ignore"):
                 total = (h * h) @ weights
                 if prev is not None and np.all(np.abs(total - prev) <= rtol * np.abs(total)
@@ -517,18 +821,26 @@ class Norm(abc.ABC):
         h = np.diff(table.theta)[None, :, None]
         return hermite_coefficients(v[:, :-1], s[:, :-1], v[:, 1:], s[:, 1:], h)
 
-    def _segment_sup(self, table: HistoryTable) -> np.ndarray:
+    def _segment_sup(self, table: HistoryTable, crit: bool = False):
         """(B, J-1): max of ||phi^I|| of each segment's cubic; a zero-length segment (a jump)
-        holds the norm of its right value."""
+        holds the norm of its right value. ``crit``: also return the cubics' critical points
+        (B * (J-1), D) for further maxima on the same segments (None from the compiled path)."""
+        if len(self.history_idx) == 1:
+            i = self.history_idx[0]
+            out = _window_sup_c1(table.values[..., i], table.slopes[..., i], table.theta,
+                                 np.zeros(0, dtype=np.int64), np.zeros(0))
+            if out is not None:
+                return (out[0], None) if crit else out[0]
         a = self._segments(table)
         _, B, S, c = a.shape
         flat = a.reshape(4, B * S, c)
         ones = np.ones(B * S)
-        out = cubic_norm_max(flat, 0.0 * ones, ones).reshape(B, S)
+        points = critical_points(flat)
+        out = cubic_norm_max(flat, 0.0 * ones, ones, points).reshape(B, S)
         zero = np.diff(table.theta) == 0
         if zero.any():
             out[:, zero] = self.history_values(table.values[:, 1:][:, zero])
-        return out
+        return (out, points) if crit else out
 
     def _segment_l2(self, table: HistoryTable) -> np.ndarray:
         """(B, J-1): int of ||phi^I||^2 over each segment of the interpolant."""
@@ -604,18 +916,31 @@ class Norm(abc.ABC):
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(h > 0, (s - th[j]) / np.where(h > 0, h, 1.0), 0.0)
         u = np.clip(u, 0.0, 1.0)
+        if self.history_kind == "sup":
+            # the partial maximum of the segment of each window start, and the sup of the
+            # segments after it; the compiled path (one history state) does both in one pass
+            i = self.history_idx[0]
+            both = (_window_sup_c1(table.values[..., i], table.slopes[..., i], th, j, u)
+                    if len(self.history_idx) == 1 else None)
+            if both is not None:
+                seg, part = both
+            else:
+                seg, points = self._segment_sup(table, crit=True)          # (B, S)
+                a = self._segments(table)[:, :, j]                          # (4, B, K, c)
+                c = a.shape[-1]
+                lo = np.broadcast_to(u, (B, K)).reshape(-1)
+                crit = points.reshape(B, S, -1)[:, j].reshape(B * K, -1)
+                part = cubic_norm_max(a.reshape(4, B * K, c), lo, np.ones(B * K),
+                                      crit).reshape(B, K)
+            suffix = np.concatenate((np.maximum.accumulate(seg[:, ::-1], axis=1)[:, ::-1],
+                                     np.zeros((B, 1))), axis=1)
+            sup = np.fmax(part, suffix[:, j + 1])
+            return InitialWindow(float(dt), self.tau_max, B, sup=sup)
         a = self._segments(table)[:, :, j]                  # (4, B, K, c)
         c = a.shape[-1]
         flat = a.reshape(4, B * K, c)
         lo = np.broadcast_to(u, (B, K)).reshape(-1)
         ones = np.ones(B * K)
-        if self.history_kind == "sup":
-            seg = self._segment_sup(table)                  # (B, S)
-            suffix = np.concatenate((np.maximum.accumulate(seg[:, ::-1], axis=1)[:, ::-1],
-                                     np.zeros((B, 1))), axis=1)
-            part = cubic_norm_max(flat, lo, ones).reshape(B, K)
-            sup = np.fmax(part, suffix[:, j + 1])
-            return InitialWindow(float(dt), self.tau_max, B, sup=sup)
         seg = self._segment_l2(table)
         suffix = np.concatenate((np.cumsum(seg[:, ::-1], axis=1)[:, ::-1], np.zeros((B, 1))),
                                 axis=1)
@@ -720,6 +1045,98 @@ def _compiled_sup():
         return None
     from roa_cli.dde.kernel import sup_norm_push
     return sup_norm_push
+
+
+def _sup_push_loop(samples, hidx, pidx, outer, init_sup, K, k_first, prev_suffix, cur, cur_len,
+                   running, out):
+    """SlidingState.push for sup kinds, compiled, one pass per row and rows in parallel: the
+    numpy path's operations in its order (as roa_cli.dde.kernel.sup_norm_push): ||x^I|| and
+    ||x^P|| as euclid (|x| for one state, np.hypot folded left to right), the trailing max of
+    _TrailingWindow (np.maximum.accumulate propagating NaN, joined by np.fmax), np.fmax with
+    the initial window's part (0 from k = K on), the outer norm as outer_norm (outer 1, 2, or
+    3 for inf). samples (B, m, n) -> out (B, m); prev_suffix, cur, running updated in place
+    (every row's block position moves from cur_len to (cur_len + m) % w)."""
+    B, m, _ = samples.shape
+    w = cur.shape[1]
+    hc = hidx.shape[0]
+    pc = pidx.shape[0]
+    for b in _prange(B):
+        cl = cur_len
+        run = running[b]
+        pos = 0
+        while pos < m:
+            take = m - pos
+            if w - cl < take:
+                take = w - cl
+            acc = 0.0
+            for i in range(take):
+                k = pos + i
+                if hc == 0:
+                    v = 0.0
+                else:
+                    v = samples[b, k, hidx[0]]
+                    if hc == 1:
+                        v = abs(v)
+                    for q in range(1, hc):
+                        v = math.hypot(v, samples[b, k, hidx[q]])
+                if i == 0:
+                    acc = v
+                elif acc != acc or v != v:      # np.maximum: NaN propagates
+                    acc = acc + v
+                elif v > acc:
+                    acc = v
+                if run != run:                  # np.fmax(running, acc): NaN ignored
+                    pref = acc
+                elif acc != acc:
+                    pref = run
+                else:
+                    pref = run if run >= acc else acc
+                ps = prev_suffix[b, cl + i + 1]
+                if pref != pref:
+                    a = ps
+                elif ps != ps:
+                    a = pref
+                else:
+                    a = pref if pref >= ps else ps
+                cur[b, cl + i] = v
+                if i == take - 1:
+                    run = pref
+                g = k_first + k
+                ini = init_sup[b, g] if g < K else 0.0
+                if a != a:                      # np.fmax with the initial part
+                    a = ini
+                elif not (ini != ini) and ini > a:
+                    a = ini
+                if pc == 0:
+                    p = 0.0
+                else:
+                    p = samples[b, k, pidx[0]]
+                    if pc == 1:
+                        p = abs(p)
+                    for q in range(1, pc):
+                        p = math.hypot(p, samples[b, k, pidx[q]])
+                if outer == 1:
+                    r = a + p
+                elif outer == 2:
+                    r = math.hypot(a, p)
+                else:                           # np.maximum: NaN propagates
+                    r = a + p if (a != a or p != p) else (a if a >= p else p)
+                out[b, k] = r
+            cl += take
+            pos += take
+            if cl == w:                         # np.maximum.accumulate(cur[::-1])[::-1]
+                a = cur[b, w - 1]
+                prev_suffix[b, w - 1] = a
+                for i in range(w - 2, -1, -1):
+                    v = cur[b, i]
+                    if a != a or v != v:
+                        a = a + v
+                    elif v > a:
+                        a = v
+                    prev_suffix[b, i] = a
+                cl = 0
+                run = -np.inf
+        running[b] = run
 
 
 class _TrailingWindow:
@@ -863,8 +1280,10 @@ class SlidingState:
         return new
 
     def _push_compiled(self, samples: np.ndarray) -> np.ndarray:
-        """push for sup kinds by roa_cli.dde.kernel.sup_norm_push: the numpy path's operations
-        in one compiled pass (tests/dde/test_kernel.py pins the equality)."""
+        """push for sup kinds in one compiled pass over the rows in parallel (_sup_push_loop;
+        roa_cli.dde.kernel.sup_norm_push serially where that is not available): the numpy
+        path's operations (tests/test_norms.py and tests/dde/test_kernel.py pin the
+        equality)."""
         B, m, _ = samples.shape
         win = self._max
         init = self.initial.sup
@@ -874,11 +1293,19 @@ class SlidingState:
             K = min(self.K, init.shape[1])
         out = np.empty((B, m))
         outer = {1.0: 1, 2.0: 2}.get(self.norm.outer, 3)
-        win.cur_len = int(_compiled_sup()(
-            np.asarray(samples, dtype=float), self.norm.history_idx.astype(np.int64),
-            self.norm.point_idx.astype(np.int64), outer, np.ascontiguousarray(init, dtype=float),
-            K, self.k, win.prev_suffix, win.cur, win.cur_len, win.running, np.empty((B, m)),
-            out))
+        hidx = self.norm.history_idx.astype(np.int64)
+        pidx = self.norm.point_idx.astype(np.int64)
+        samples = np.asarray(samples, dtype=float)
+        init = np.ascontiguousarray(init, dtype=float)
+        fused = _jitted(_sup_push_loop, parallel=True)
+        if fused is not None:
+            fused(samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
+                  win.cur_len, win.running, out)
+            win.cur_len = (win.cur_len + m) % win.w
+        else:
+            win.cur_len = int(_compiled_sup()(
+                samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
+                win.cur_len, win.running, np.empty((B, m)), out))
         self.k += m
         return out
 

@@ -203,3 +203,26 @@ def test_a_family_that_is_not_finite_is_refused():
     ok = family(SWING, ("p",), x2="sqrt(-theta)*p")
     table = ok.table(np.array([[1.0]]), nodes_per_unit=4)
     assert np.all(np.isfinite(table.slopes))
+
+
+@pytest.mark.parametrize("space", ["quotient", "pc", "m2"])
+def test_states_of_and_norms_from_the_history_states_only(P, space):
+    """states_of evaluates only the asked trees: the numbers of phi's columns bit for bit (at
+    points, one-sided, per-row thetas), for switches with row-dependent roots, kinks and a
+    parameter-free state; Family.norms (which passes them to Norm.of_function as
+    ``history``) equals the norm of phi alone bit for bit."""
+    sysm = SimpleNamespace(states=("x1", "x2", "x3"), tau_max=TAU, values=SWING.values)
+    fam = family(sysm, ("p1", "p2"), x1="p1", x2="p2*step(theta + 5 + p1) + abs(theta + 3)",
+                 x3="cos(4*pi/tau*theta) * at0(theta)")
+    theta = np.concatenate((np.linspace(-TAU, 0, 57), fam.breaks(P)))
+    per_row = np.random.default_rng(2).uniform(-TAU, 0, (P.shape[0], 9))
+    for side in ("point", "left", "right"):
+        for th in (theta, per_row):
+            full = fam.phi(th, P, side)
+            for states in ((1,), (2,), (1, 2), (0, 2)):
+                np.testing.assert_array_equal(fam.states_of(th, P, side, states),
+                                              full[..., list(states)])
+    norm = make_norm(NormSpec(space, ("x2", "x3")), sysm.states, TAU)
+    ref = norm.of_function(lambda th: fam.phi(th, P), fam.breaks(P), P.shape[0],
+                           one_sided=lambda th, side: fam.phi(th, P, side))
+    np.testing.assert_array_equal(fam.norms(P, norm), ref)

@@ -445,3 +445,244 @@ def test_cubic_norm_max_constant_shortcut_is_the_general_path():
         np.testing.assert_array_equal(cubic_norm_max(a[:, const], lo[const], hi[const]),
                                       _cubic_norm_max_general(a[:, const], lo[const],
                                                               hi[const]))
+
+
+# ---------------------------------------------------------------------------------------------
+# compiled helpers (numba) against the numpy paths, and the history-only evaluation
+
+
+@pytest.fixture
+def numpy_only(monkeypatch):
+    """Switch roa_cli.norms' own compiled helpers off (the numpy reference paths)."""
+    from roa_cli import norms
+
+    def off():
+        monkeypatch.setattr(norms, "COMPILED", False)
+    return off
+
+
+def _wavy_family(P, tau):
+    """Smooth rows whose sup lies between grid points, with ties between equal peaks
+    (|cos| peaks at several theta with the same value), a jump at -tau/3 and a kink."""
+    def phi(theta):
+        T = np.asarray(theta, dtype=float)
+        T = np.broadcast_to(T if T.ndim == 2 else T[None, :], (P.shape[0], T.shape[-1]))
+        x2 = (P[:, 1:2] * np.cos(2 * np.pi * 3.3 * T / tau + P[:, :1])
+              + 0.2 * np.where(T < -tau / 3, 1.0, 0.0) - 0.1 * np.abs(T + tau / 2))
+        x3 = P[:, :1] * np.exp(-((T + 0.37 * tau) / (0.05 * tau)) ** 2)
+        return np.stack((P[:, :1] * np.ones_like(T), x2, x3), axis=-1)
+    return phi
+
+
+@pytest.mark.parametrize("space", ["quotient", "pc", "m2"])
+def test_history_callable_gives_the_numbers_of_phi(space):
+    """of_function with ``history`` (only the history components, as Family.norms passes)
+    equals of_function from phi alone, bit for bit, with and without one-sided limits."""
+    tau = 4.0
+    states = ("a", "b", "c")
+    norm = make_norm(NormSpec(space, ("b", "c")), states, tau)
+    rng = np.random.default_rng(4)
+    P = rng.normal(size=(13, 2))
+    phi = _wavy_family(P, tau)
+    idx = list(norm.history_idx)
+    breaks = np.array([-tau / 3, -tau / 2, 0.0])
+    eps = 1e-300
+
+    def one_sided(th, side):
+        return phi(np.asarray(th) + (-eps if side == "left" else eps))
+
+    ref = norm.of_function(phi, breaks, P.shape[0], one_sided=one_sided)
+    fast = norm.of_function(phi, breaks, P.shape[0], one_sided=one_sided,
+                            history=lambda th, side: (phi(th) if side == "point"
+                                                      else one_sided(th, side))[..., idx])
+    np.testing.assert_array_equal(fast, ref)
+
+
+@pytest.mark.parametrize("space", ["quotient", "pc"])
+def test_compiled_grid_stage_is_the_numpy_one(monkeypatch, numpy_only, space):
+    """The sup of functions with peaks between grid points, equal peaks (ties between
+    candidates), NaN and inf values on the grid: the compiled grid stage selects what the
+    numpy one does, and both meet closed forms."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(9)
+    vals = rng.uniform(0, 1, (7, 60))
+    vals[1] = 0.5                                    # every point a local maximum (ties)
+    vals[2, [5, 17, 33, 50]] = 2.0                   # equal peaks, more than the candidates
+    vals[3, 10] = np.nan
+    vals[4, 20] = np.inf
+    vals[5, :] = np.nan
+    first = np.zeros(60, bool)
+    last = np.zeros(60, bool)
+    first[[0, 25]] = True
+    last[[24, 59]] = True
+    coords = np.linspace(-1, 0, 60)
+    fast = norms._grid_candidates(vals, first, last, coords, 4)
+    numpy_only()
+    ref = norms._grid_candidates(vals, first, last, coords, 4)
+    np.testing.assert_array_equal(fast[0], ref[0])
+    np.testing.assert_array_equal(fast[3], ref[3])
+    for a, b in zip(fast[1:3], ref[1:3]):
+        np.testing.assert_array_equal(np.where(ref[3], a, 0), np.where(ref[3], b, 0))
+    np.testing.assert_array_equal(coords[[4, 16, 32, 49]], np.sort(fast[1][2]))  # ties: first
+    # whole norms, compiled and numpy, against the exact sup of |p2 cos(w theta + p1)|
+    monkeypatch.setattr(norms, "COMPILED", True)
+    q = make_norm(NormSpec(space, ("x2",)), STATES, TAU)
+    P = np.concatenate((rng.normal(size=(20, 2)), [[0.0, 0.0], [0.3, 0.0]]))
+    phi = family(P, lambda T: np.cos(3.7 * T + 0.4))
+    a = q.of_function(phi, np.array([0.0]), P.shape[0])
+    numpy_only()
+    b = q.of_function(phi, np.array([0.0]), P.shape[0])
+    np.testing.assert_array_equal(a, b)
+    if space == "quotient":
+        np.testing.assert_allclose(a, np.hypot(P[:, 0], P[:, 1]), rtol=1e-15, atol=0)
+
+
+def _window_tables(rng):
+    """Tables with random cubic segments, constant segments, a jump inside and one at 0."""
+    theta = np.sort(np.concatenate(([-3.0, 0.0], rng.uniform(-3.0, 0.0, 14))))
+    theta = np.sort(np.concatenate((theta, [theta[6], 0.0])))
+    B = 5
+    values = rng.normal(size=(B, theta.size, 3))
+    slopes = rng.normal(size=(B, theta.size, 3)) * 4.0
+    values[0, 2:5] = values[0, 2]                       # constant segments
+    slopes[0, 2:5] = 0.0
+    slopes[1, 3] = -0.0
+    return HistoryTable(theta, values, slopes, np.array([theta[6], 0.0]))
+
+
+@pytest.mark.parametrize("hist", [("x1",), ("x0", "x2")])
+@pytest.mark.parametrize("dt", [0.1, 0.07])
+def test_compiled_initial_window_is_the_numpy_one(numpy_only, hist, dt):
+    """initial_window and of_table of sup norms: the compiled pass (one history state) and
+    the numpy path (critical points computed once per segment and reused for the windows'
+    partial segments) give the numbers of the reference formula bit for bit, and the exact
+    sup of the interpolant over [s_k, 0]."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(21)
+    table = _window_tables(rng)
+    states = ("x0", "x1", "x2")
+    q = make_norm(NormSpec("quotient", hist, outer=2.0), states, 3.0)
+    fast = q.initial_window(table, dt).sup
+    fast_t = q.of_table(table)
+    numpy_only()
+    ref = q.initial_window(table, dt).sup
+    np.testing.assert_array_equal(fast, ref)
+    np.testing.assert_array_equal(fast_t, q.of_table(table))
+    # the reference formula: every window start's cubic solved on its own
+    L, frac, K = window_geometry(3.0, dt)
+    s = np.minimum(np.arange(K) * dt - 3.0, 0.0)
+    th = table.theta
+    j = np.clip(np.searchsorted(th, s, side="right") - 1, 0, th.size - 2)
+    h = th[j + 1] - th[j]
+    u = np.clip(np.where(h > 0, (s - th[j]) / np.where(h > 0, h, 1.0), 0.0), 0.0, 1.0)
+    a = q._segments(table)[:, :, j]
+    B, c = table.batch, a.shape[-1]
+    part = norms.cubic_norm_max(a.reshape(4, B * K, c), np.broadcast_to(u, (B, K)).reshape(-1),
+                                np.ones(B * K)).reshape(B, K)
+    seg = q._segment_sup(table)
+    suffix = np.concatenate((np.maximum.accumulate(seg[:, ::-1], axis=1)[:, ::-1],
+                             np.zeros((B, 1))), axis=1)
+    np.testing.assert_array_equal(ref, np.fmax(part, suffix[:, j + 1]))
+    if dt != 0.1:
+        return
+    idx = [states.index(x) for x in hist]
+    jumps = np.flatnonzero(np.diff(th) == 0)           # the right values at the jumps count
+    for k in (K // 3,):
+        right = [np.linalg.norm(table.values[:, jj + 1, idx], axis=1) for jj in jumps
+                 if th[jj] >= s[k]]
+        ref_k = np.maximum(_dense_reference(table, idx, "sup", s[k]), np.max(right, axis=0))
+        np.testing.assert_allclose(fast[:, k], ref_k, rtol=1e-11)
+
+
+@pytest.mark.parametrize("outer", [1.0, 2.0, math.inf])
+@pytest.mark.parametrize("history", [(1,), (0, 2), ()])
+def test_parallel_sup_push_is_the_serial_and_numpy_one(monkeypatch, outer, history):
+    """SlidingState.push of sup norms: the parallel compiled pass, the serial one of
+    roa_cli.dde.kernel and the numpy path give the same r bit for bit (uneven chunks, rows
+    dropped, NaN, inf and huge values)."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(8)
+    B, n, dt, tau = 7, 3, 0.05, 1.03
+    point = [i for i in range(n) if i not in history]
+    norm = norms.QuotientNorm(("a", "b", "c"), tau, history, point, outer)
+    table = constant_table(rng.normal(size=(B, n)), tau)
+    samples = rng.normal(size=(B, 130, n)) * np.exp(rng.normal(size=(B, 130, 1)))
+    samples[1, 7, 0] = np.nan
+    samples[2, 40, 1] = np.inf
+    samples[3, 41:, 2] = 1e300
+
+    def run():
+        st = norm.sliding_state(norm.initial_window(table, dt))
+        rows, outs = np.arange(B), []
+        for j, (a, b) in enumerate(zip([0, 3, 4, 25, 70, 71, 129], [3, 4, 25, 70, 71, 129, 130])):
+            if j == 3:
+                rows = rows[[0, 1, 3, 5, 6]]
+                st = st.rows(np.array([0, 1, 3, 5, 6]))
+            with np.errstate(all="ignore"):
+                outs.append(st.push(samples[rows, a:b]))
+        return outs
+
+    fused = run()
+    monkeypatch.setattr(norms, "COMPILED", False)     # the kernel's serial pass
+    serial = run()
+    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])  # numpy
+    ref = run()
+    for a, b, c in zip(fused, serial, ref):
+        np.testing.assert_array_equal(a, c)
+        np.testing.assert_array_equal(b, c)
+
+
+def _golden_one_call_per_iteration(f, lo, hi, scale):
+    """The golden-section search with one evaluation per iteration (the definition)."""
+    from roa_cli.norms import _GOLDEN_ITERS
+
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo.copy(), hi.copy()
+    c = b - r * (b - a)
+    d = a + r * (b - a)
+    fc, fd = f(c), f(d)
+    best = np.fmax(fc, fd)
+    stop = 4.0 * np.spacing(max(scale, 1e-300))
+    for _ in range(_GOLDEN_ITERS):
+        if np.all(b - a <= stop):
+            break
+        left = fc >= fd
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        new = np.where(left, b - r * (b - a), a + r * (b - a))
+        fnew = f(new)
+        c, d = np.where(left, new, d), np.where(left, c, new)
+        fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
+        best = np.fmax(best, fnew)
+    return best
+
+
+@pytest.mark.parametrize("depth", [1, 2, 3, 4, 7])
+def test_speculative_golden_section_is_one_call_per_iteration(depth):
+    """Evaluating the next iterations' points on every branch in one call: the same result
+    bit for bit (smooth peaks off the grid, flat rows, zero-width and wide brackets, the
+    iteration limit), and the family norms of the swing study unchanged."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(12)
+    B, C = 9, 4
+    centre = rng.uniform(-1, 1, (B, 1))
+    width = rng.uniform(0.01, 0.5, (B, 1))
+
+    def f(th):
+        th = np.asarray(th)
+        return np.abs(np.cos(3.1 * th + centre) * np.exp(-((th - centre) / width) ** 2)) \
+            + 0.0 * th
+
+    lo = rng.uniform(-1, 0, (B, C))
+    hi = lo + rng.uniform(0, 0.3, (B, C))
+    hi[0] = lo[0]                                          # zero-width brackets
+    hi[1, :2] = lo[1, :2] + 1.5                            # wide ones
+    flat = lambda th: np.ones_like(th)                     # noqa: E731 - every value ties
+    for fun in (f, flat):
+        for scale in (1.0, 20.0, 1e-6):
+            np.testing.assert_array_equal(norms._golden_max(fun, lo, hi, scale, depth),
+                                          _golden_one_call_per_iteration(fun, lo, hi, scale))

@@ -20,7 +20,7 @@ from roa_cli.errors import InputError, StudyError
 from roa_cli.scan import scheme as schemes
 from roa_cli.scan.bounds import FamilyBound, counted_verdicts, family_bound, overall
 from roa_cli.store.runfile import open_run
-from roa_cli.store.trajectories import TrajectorySet, read_index
+from roa_cli.store.trajectories import TrajectorySet
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +209,7 @@ class Scanner:
     def bounds(self, passes=None) -> list[FamilyBound]:
         out = []
         for spec, s in zip(self.ctx.specs, self.sets):
-            idx = read_index(s.g)
+            idx = s.index()              # the flushed rows, kept in memory (no re-read)
             mask = None if passes is None else np.isin(idx.pass_, passes)
             out.append(family_bound(spec.name, idx.p, idx.norm, idx.verdict,
                                     self.count_undecided, mask))
@@ -366,7 +366,7 @@ def _basin_stability(sc: Scanner, pass_id: int, radius: float) -> dict:
 
     out = {}
     for spec, s in zip(sc.ctx.specs, sc.sets):
-        idx = read_index(s.g)
+        idx = s.index()
         sel = idx.pass_ == pass_id
         n = int(sel.sum())
         k = int(np.sum(idx.verdict[sel] == "converged"))

@@ -32,7 +32,13 @@ _CHUNK = 4096
 _SAMPLE_CHUNK = 1 << 14           # rows per chunk of the (uncompressed) sample pool
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
+_WRITE_SAMPLES = 1 << 20          # pieces collected before one write of samples/x and samples/r
+_POOL_MIN = 1 << 16               # smallest staging buffer (samples)
 ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
+#: (key in a pending row, dataset in traj/)
+_ROW_FIELDS = (("norm", "norm"), ("verdict", "verdict"), ("t_decided", "t_decided"),
+               ("pass_", "pass"), ("ray", "ray"), ("round", "round"), ("modulus", "modulus"),
+               ("steps", "steps"), ("rejected", "rejected"), ("n_samples", "n_samples"))
 
 
 def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str | None = None,
@@ -41,7 +47,7 @@ def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str |
     ``compress``: gzip level 4 with shuffle (index tables); off for the sample pool, whose
     float samples gzip shrinks by only 17 % at 65 MB/s (docs/hdf5-layout.md, File size)."""
     if name in g:
-        return g[name]
+        return g[name] if compress else _without_chunk_cache(g, name)
     gz = compress and dtype != TEXT
     ds = g.create_dataset(name, shape=(0,) + tuple(shape_tail), maxshape=(None,) + tuple(shape_tail),
                           dtype=dtype, chunks=(chunk,) + tuple(shape_tail),
@@ -51,12 +57,27 @@ def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str |
         ds.attrs["unit"] = unit
     if doc:
         ds.attrs["description"] = doc
-    return ds
+    if compress:
+        return ds
+    del ds                               # closed, so that the next open sets the cache
+    return _without_chunk_cache(g, name)
 
 
-def _append(ds, values) -> int:
+def _without_chunk_cache(g: h5py.Group, name: str) -> h5py.Dataset:
+    """The dataset opened with no chunk cache: the uncompressed sample pool is written in
+    large blocks of whole chunks, and a cached chunk costs one more copy of every sample (20 -
+    50 % of the write time)."""
+    dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+    dapl.set_chunk_cache(0, 0, 1.0)
+    return h5py.Dataset(h5py.h5d.open(g.id, name.encode(), dapl=dapl))
+
+
+def _append(ds, values, n0: int | None = None) -> int:
+    """Append values to an extendable dataset; ``n0``: its length if the caller knows it (saves
+    a query of the dataspace). Returns the old length."""
     values = np.asarray(values) if ds.dtype != TEXT else values
-    n0 = ds.shape[0]
+    if n0 is None:
+        n0 = ds.shape[0]
     k = len(values)
     if k:
         ds.resize(n0 + k, axis=0)
@@ -64,8 +85,105 @@ def _append(ds, values) -> int:
     return n0
 
 
+_JITTED: dict = {}
+
+
+def _jitted(fn):
+    """``fn`` compiled by numba (cached on disk), None without numba (numpy then)."""
+    if fn.__name__ not in _JITTED:
+        try:
+            import numba
+        except ImportError:   # pragma: no cover - numba missing
+            _JITTED[fn.__name__] = None
+        else:
+            _JITTED[fn.__name__] = numba.njit(cache=True)(fn)
+    return _JITTED[fn.__name__]
+
+
+def _pack_loop(x, r, rows, counts, px, pr, at):
+    """Rows' first counts[i] samples of x (R, L, n) and r (R, L), one row after the other,
+    into px, pr from ``at``."""
+    n = x.shape[2]
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        for k in range(counts[i]):
+            for j in range(n):
+                px[at, j] = x[row, k, j]
+            pr[at] = r[row, k]
+            at += 1
+
+
+def _gather_loop(px, pr, starts, counts, ox, orr, at):
+    """The pool rows starts[i] .. starts[i] + counts[i] - 1, segment after segment, into
+    ox, orr from ``at`` (the source and target ranges may overlap only with at <= start)."""
+    n = px.shape[1]
+    for i in range(starts.shape[0]):
+        s = starts[i]
+        for k in range(counts[i]):
+            for j in range(n):
+                ox[at, j] = px[s + k, j]
+            orr[at] = pr[s + k]
+            at += 1
+
+
+def _gather(px, pr, starts, counts, ox, orr, at) -> None:
+    fn = _jitted(_gather_loop)
+    if fn is not None:
+        fn(px, pr, starts, counts, ox, orr, at)
+        return
+    idx = _ranges(starts, counts)
+    ox[at:at + idx.size] = px[idx]
+    orr[at:at + idx.size] = pr[idx]
+
+
+class _Slots:
+    """Dense slots for the batch ids a set has heard of, with vectorised lookup, and the
+    per-trajectory sample counters: ``buffered`` (in the staging pool) and ``spilled``
+    (already in pieces before the verdict)."""
+
+    def __init__(self):
+        self.of: dict[int, int] = {}
+        self.tids = np.zeros(0, dtype=np.int64)
+        self.buffered = np.zeros(0, dtype=np.int64)
+        self.spilled = np.zeros(0, dtype=np.int64)
+        self._sorted = np.zeros(0, dtype=np.int64)
+        self._order = np.zeros(0, dtype=np.int64)
+
+    def add(self, ids) -> None:
+        new = [int(t) for t in ids if int(t) not in self.of]
+        if not new:
+            return
+        first = self.tids.size
+        for j, t in enumerate(dict.fromkeys(new)):
+            self.of[t] = first + j
+        add = len(self.of) - first
+        self.tids = np.concatenate((self.tids, np.fromiter(list(self.of)[first:], np.int64,
+                                                           add)))
+        self.buffered = np.concatenate((self.buffered, np.zeros(add, dtype=np.int64)))
+        self.spilled = np.concatenate((self.spilled, np.zeros(add, dtype=np.int64)))
+        self._order = np.argsort(self.tids, kind="stable")
+        self._sorted = self.tids[self._order]
+
+    def lookup(self, ids) -> np.ndarray:
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self._sorted, ids), max(self._sorted.size - 1, 0))
+        if self._sorted.size == 0 or np.any(self._sorted[pos] != ids):
+            self.add(ids)
+            pos = np.searchsorted(self._sorted, ids)
+        return self._order[pos]
+
+
 class TrajectorySet:
-    """Writer and reader of one trajectory-set group."""
+    """Writer and reader of one trajectory-set group.
+
+    Samples are staged in one pool per set (float64, chunk after chunk) with a table of
+    segments (slot, k0, pool start, count); a trajectory's segments are gathered into one
+    piece at its verdict (or early, see ``_FLUSH_SAMPLES`` and ``_BUDGET_SAMPLES``), pieces are
+    collected and written to ``samples/`` in writes of about ``_WRITE_SAMPLES`` samples, and
+    their ``pieces/`` rows are appended at ``flush`` together with the trajectories' rows. All
+    of it is numpy on whole chunks, never a Python loop over samples."""
 
     def __init__(self, group: h5py.Group, n: int, m: int, output_step: float,
                  float32: bool = False, states=(), params=()):
@@ -106,16 +224,29 @@ class TrajectorySet:
             "pstart": _extendable(pc, "start", dtype="i8", doc="first row in samples/"),
             "pcount": _extendable(pc, "count", dtype="i8", doc="number of samples"),
         }
-        self.buffers: dict[int, list] = {}
-        self.buffered: dict[int, int] = {}
+        self._len = {key: int(ds.shape[0]) for key, ds in self.ds.items()}
         self.meta: dict[int, dict] = {}
         self.rows: dict[int, int] = {}       # batch id -> trajectory row (assigned at verdict)
-        self._spilled: dict[int, int] = {}   # samples of a trajectory written before its verdict
         self.verdict_of: dict[int, str] = {}  # batch id -> verdict, for the scheme's feedback
-        self._provisional: list[tuple[int, int]] = []  # (pieces row, batch id) without a row yet
-        self.pending_pieces: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.pending_rows: list[dict] = []
-        self.count = self.ds["norm"].shape[0]
+        self._slots = _Slots()
+        # the staging pool of buffered samples and its segments (pool order = arrival order)
+        self._pool_x = np.empty((0, n))
+        self._pool_r = np.empty(0)
+        self._pool_len = 0
+        self._live = 0                       # buffered samples (all segments' counts)
+        self._seg = [np.zeros(0, dtype=np.int64) for _ in range(4)]   # slot, k0, start, count
+        self._seg_new: list[tuple] = []
+        # pieces gathered and waiting for the write: their samples (in write order) and rows
+        self._out_x = np.empty((0, n))
+        self._out_r = np.empty(0)
+        self._out_len = 0
+        self._out_pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # tid, k0, count
+        # pieces written to samples/ whose pieces/ rows wait for the next flush
+        self._unindexed: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._provisional: list[tuple[int, int]] = []  # (pieces row, batch id) without a row yet
+        self._index: StoredIndex | None = None        # the traj/ table in memory, see index()
+        self.count = self._len["norm"]
         pt = self.ds["pt"]
         if pt.shape[0]:
             vals = pt[...]
@@ -124,81 +255,167 @@ class TrajectorySet:
                 vals[stale] = ORPHAN
                 pt[...] = vals
 
+    def index(self) -> "StoredIndex":
+        """The per-trajectory table of every row flushed so far (read_index of the group, read
+        once and then kept up to date in memory by flush)."""
+        if self._index is None:
+            self._index = read_index(self.g)
+        return self._index
+
     # ---- sink protocol ---------------------------------------------------------------------
     def expect(self, ids, p, norms, passes, rays, rounds, moduli) -> None:
         """Register the trajectories of a batch before it runs (their metadata)."""
+        ids = [int(t) for t in ids]
         for i, tid in enumerate(ids):
-            self.meta[int(tid)] = dict(p=np.asarray(p[i], dtype=float), norm=float(norms[i]),
-                                       pass_=int(passes[i]), ray=int(rays[i]),
-                                       round=int(rounds[i]), modulus=float(moduli[i]))
+            self.meta[tid] = dict(p=np.asarray(p[i], dtype=float), norm=float(norms[i]),
+                                  pass_=int(passes[i]), ray=int(rays[i]),
+                                  round=int(rounds[i]), modulus=float(moduli[i]))
+        self._slots.add(ids)
 
     def chunk(self, ids, k0, counts, x, r):
-        for i, tid in enumerate(ids):
-            c = int(counts[i])
-            if c <= 0:
-                continue
-            tid = int(tid)
-            self.buffers.setdefault(tid, []).append((k0, x[i, :c].copy(), r[i, :c].copy()))
-            self.buffered[tid] = self.buffered.get(tid, 0) + c
-            if self.buffered[tid] >= _FLUSH_SAMPLES:
-                self._spill(tid)
-        if sum(self.buffered.values()) > _BUDGET_SAMPLES:    # many long rows: spill them all
-            for tid in [t for t, k in self.buffered.items() if k > 0]:
-                self._spill(tid)
+        counts = np.asarray(counts, dtype=np.int64)
+        rows = np.flatnonzero(counts > 0)
+        if rows.size == 0:
+            return
+        c = counts[rows]
+        total = int(c.sum())
+        at = self._reserve(total)
+        pack = _jitted(_pack_loop)
+        if pack is not None and x.dtype == np.float64 and r.dtype == np.float64:
+            pack(x, r, rows, c, self._pool_x, self._pool_r, at)
+        else:
+            keep = np.arange(x.shape[1])[None, :] < c[:, None]
+            self._pool_x[at:at + total] = x[rows][keep]
+            self._pool_r[at:at + total] = r[rows][keep]
+        self._pool_len = at + total
+        slots = self._slots.lookup(np.asarray(ids)[rows])
+        starts = at + np.cumsum(c) - c
+        self._seg_new.append((slots, np.full(rows.size, int(k0), dtype=np.int64), starts, c))
+        self._live += total
+        buf = self._slots.buffered
+        buf[slots] += c
+        full = slots[buf[slots] >= _FLUSH_SAMPLES]
+        if full.size:
+            self._spill(full)
+        if self._live > _BUDGET_SAMPLES:    # many long rows: spill them all
+            self._spill(np.flatnonzero(buf > 0))
 
     def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
+        ids = [int(t) for t in ids]
+        if not ids:
+            return
+        slots = self._slots.lookup(ids)
+        n_samples = self._slots.buffered[slots] + self._slots.spilled[slots]
+        self._slots.spilled[slots] = 0
+        first = self.count + len(self.pending_rows)
         for i, tid in enumerate(ids):
-            tid = int(tid)
             self.verdict_of[tid] = verdicts[i]
-            row = self.count + len(self.pending_rows)
-            self.rows[tid] = row
-            self._spill(tid, row)
+            self.rows[tid] = first + i
             meta = self.meta.pop(tid)
             meta.update(verdict=CODES[verdicts[i]], reason=reasons[i],
                         t_decided=float(t_decided[i]), steps=int(steps[i]),
-                        rejected=int(rejected[i]), n_samples=self._samples_of(tid, row))
+                        rejected=int(rejected[i]), n_samples=int(n_samples[i]))
             self.pending_rows.append(meta)
+        self._spill(slots, final=True)
 
-    # ---- writing ---------------------------------------------------------------------------
-    def _samples_of(self, tid, row) -> int:
-        return int(self.buffered.pop(tid, 0)) + self._spilled.pop(tid, 0)
+    # ---- staging ---------------------------------------------------------------------------
+    def _segments(self) -> list[np.ndarray]:
+        if self._seg_new:
+            self._seg = [np.concatenate([self._seg[j]] + [s[j] for s in self._seg_new])
+                         for j in range(4)]
+            self._seg_new = []
+        return self._seg
 
-    def _spill(self, tid: int, row: int | None = None) -> None:
-        parts = self.buffers.pop(tid, [])
-        if not parts:
+    def _reserve(self, need: int) -> int:
+        """Room for ``need`` more samples at the end of the pool; returns where they go (the
+        buffered segments are moved to the front first when the pool is full)."""
+        at = self._pool_len
+        if at + need <= self._pool_x.shape[0]:
+            return at
+        slot, k0, start, count = self._segments()
+        live = int(count.sum())
+        if live < at:                        # compact: gather the live segments to the front
+            order = np.argsort(start, kind="stable")          # (in pool order: no overlap)
+            new_start = np.empty_like(start)
+            new_start[order] = np.cumsum(count[order]) - count[order]
+            _gather(self._pool_x, self._pool_r, start[order], count[order], self._pool_x,
+                    self._pool_r, 0)
+            self._seg[2] = new_start
+            at = live
+        if at + need > self._pool_x.shape[0]:
+            cap = max((3 * (at + need)) // 2, _POOL_MIN)
+            px, pr = np.empty((cap, self.n)), np.empty(cap)
+            px[:at], pr[:at] = self._pool_x[:at], self._pool_r[:at]
+            self._pool_x, self._pool_r = px, pr
+        self._pool_len = at
+        return at
+
+    def _spill(self, slots: np.ndarray, final: bool = False) -> None:
+        """One piece per trajectory of ``slots`` (in that order) from its buffered segments;
+        ``final``: at the verdict (else an early spill, counted in ``spilled``)."""
+        slots = np.asarray(slots, dtype=np.int64)
+        seg_slot, seg_k0, seg_start, seg_count = self._segments()
+        if slots.size == 0 or seg_slot.size == 0:
             return
-        k0 = parts[0][0]
-        x = np.concatenate([q[1] for q in parts])
-        r = np.concatenate([q[2] for q in parts])
-        self.pending_pieces.append((tid, k0, x, r))
-        if row is None:          # an early spill: remember how many samples already went out
-            self._spilled[tid] = self._spilled.get(tid, 0) + x.shape[0]
-            self.buffered[tid] = 0
-        if sum(p[2].shape[0] for p in self.pending_pieces) > 4 * _FLUSH_SAMPLES:
+        rank = np.full(self._slots.tids.size, -1, dtype=np.int64)
+        rank[slots] = np.arange(slots.size)
+        seg_rank = rank[seg_slot]
+        picked = np.flatnonzero(seg_rank >= 0)
+        if picked.size == 0:
+            return
+        picked = picked[np.argsort(seg_rank[picked], kind="stable")]
+        cnt = seg_count[picked]
+        total = int(cnt.sum())
+        self._grow_out(total)
+        a = self._out_len
+        _gather(self._pool_x, self._pool_r, seg_start[picked], cnt, self._out_x, self._out_r, a)
+        self._out_len = a + total
+        r = seg_rank[picked]
+        firsts = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        pslots = seg_slot[picked[firsts]]
+        pcount = np.add.reduceat(cnt, firsts)
+        self._out_pieces.append((self._slots.tids[pslots], seg_k0[picked[firsts]], pcount))
+        keep = seg_rank < 0
+        self._seg = [a_[keep] for a_ in (seg_slot, seg_k0, seg_start, seg_count)]
+        self._live -= total
+        self._slots.buffered[pslots] = 0
+        if not final:            # an early spill: remember how many samples already went out
+            self._slots.spilled[pslots] += pcount
+        if self._live == 0:
+            self._pool_len = 0
+        if self._out_len >= _WRITE_SAMPLES:
             self._write_pieces()
 
-    def _write_pieces(self) -> None:
-        if not self.pending_pieces:
+    def _grow_out(self, need: int) -> None:
+        have = self._out_x.shape[0]
+        if self._out_len + need <= have:
             return
-        xs = np.concatenate([p[2] for p in self.pending_pieces])
-        rs = np.concatenate([p[3] for p in self.pending_pieces])
-        start = _append(self.ds["x"], xs)
-        _append(self.ds["r"], rs)
-        counts = np.array([p[2].shape[0] for p in self.pending_pieces])
-        starts = start + np.concatenate(([0], np.cumsum(counts)[:-1]))
-        # pieces of trajectories not yet decided get their row later: store batch id negated
-        # a piece points at its row only once that row is in the file (flush); until then it
-        # carries the provisional id -1 - batch id, so an interrupt leaves no piece pointing
-        # at a row that a later append would reuse
-        trajs = np.array([self.rows[p[0]] if self.rows.get(p[0], self.count) < self.count
-                          else -1 - p[0] for p in self.pending_pieces])
-        at = _append(self.ds["pt"], trajs)
-        for j in np.flatnonzero(trajs < 0):
-            self._provisional.append((at + int(j), self.pending_pieces[j][0]))
-        _append(self.ds["pk0"], np.array([p[1] for p in self.pending_pieces]))
-        _append(self.ds["pstart"], starts)
-        _append(self.ds["pcount"], counts)
-        self.pending_pieces = []
+        cap = max((5 * (self._out_len + need)) // 4, _POOL_MIN)      # kept for the next ones
+        ox, orr = np.empty((cap, self.n)), np.empty(cap)
+        ox[:self._out_len] = self._out_x[:self._out_len]
+        orr[:self._out_len] = self._out_r[:self._out_len]
+        self._out_x, self._out_r = ox, orr
+
+    # ---- writing ---------------------------------------------------------------------------
+    def _write_pieces(self) -> None:
+        """Write the gathered pieces' samples; their pieces/ rows follow at the next flush."""
+        if not self._out_pieces:
+            return
+        k = self._out_len
+        start = self._len["x"]
+        _append(self.ds["x"], self._out_x[:k], start)
+        _append(self.ds["r"], self._out_r[:k], start)
+        self._len["x"] = self._len["r"] = start + k
+        tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
+        starts = start + np.cumsum(counts) - counts
+        self._unindexed.append((tids, k0, starts, counts))
+        self._out_pieces = []
+        self._out_len = 0
+
+    def _append_ds(self, key: str, values) -> int:
+        n0 = _append(self.ds[key], values, self._len[key])
+        self._len[key] = n0 + len(values)
+        return n0
 
     def flush(self, durable: bool = True) -> None:
         """Write everything decided so far (call at the end of each round); ``durable``
@@ -206,25 +423,65 @@ class TrajectorySet:
         self._write_pieces()
         if self.pending_rows:
             rows = self.pending_rows
-            _append(self.ds["p"], np.array([r["p"] for r in rows]).reshape(len(rows), self.m))
-            for key, name in (("norm", "norm"), ("verdict", "verdict"), ("t_decided", "t_decided"),
-                              ("pass_", "pass"), ("ray", "ray"), ("round", "round"),
-                              ("modulus", "modulus"), ("steps", "steps"),
-                              ("rejected", "rejected"), ("n_samples", "n_samples")):
-                _append(self.ds[name], np.array([r[key] for r in rows]))
-            _append(self.ds["reason"], [r["reason"] for r in rows])
+            self._append_ds("p", np.array([r["p"] for r in rows]).reshape(len(rows), self.m))
+            for key, name in _ROW_FIELDS:
+                self._append_ds(name, np.array([r[key] for r in rows]))
+            self._append_ds("reason", [r["reason"] for r in rows])
+            if self._index is not None:
+                self._index = _extend_index(self._index, rows)
             self.count += len(rows)
             self.pending_rows = []
+        if self._unindexed:
+            # a piece points at its row only once that row is in the file; pieces of
+            # trajectories not yet decided carry the provisional id -1 - batch id until then,
+            # so an interrupt leaves no piece pointing at a row that a later append would reuse
+            tids, k0, starts, counts = (np.concatenate(v) for v in zip(*self._unindexed))
+            self._unindexed = []
+            trajs = np.array([self.rows.get(int(t), self.count) for t in tids], dtype=np.int64)
+            late = trajs >= self.count
+            trajs[late] = -1 - tids[late]
+            at = self._append_ds("pt", trajs)
+            self._append_ds("pk0", k0)
+            self._append_ds("pstart", starts)
+            self._append_ds("pcount", counts)
+            self._provisional.extend(zip((at + np.flatnonzero(late)).tolist(),
+                                         tids[late].tolist()))
         # pieces written early under a provisional (negative) id: point them at their rows
-        still = []
-        for pos, tid in self._provisional:
-            if tid in self.rows and self.rows[tid] < self.count:
-                self.ds["pt"][pos] = self.rows[tid]
-            else:
-                still.append((pos, tid))
-        self._provisional = still
+        if self._provisional:
+            done = [(pos, self.rows[tid]) for pos, tid in self._provisional
+                    if self.rows.get(tid, self.count) < self.count]
+            if done:
+                pos = np.array([d[0] for d in done])
+                lo, hi = int(pos.min()), int(pos.max()) + 1
+                span = self.ds["pt"][lo:hi]
+                span[pos - lo] = [d[1] for d in done]
+                self.ds["pt"][lo:hi] = span
+                fixed = set(pos.tolist())
+                self._provisional = [q for q in self._provisional if q[0] not in fixed]
         if durable:
             self.g.file.flush()
+
+
+def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":
+    """idx with the pending rows appended (the values flush writes to traj/)."""
+    names = np.array(VERDICTS, dtype=object)
+    new = dict(p=np.array([r["p"] for r in rows]).reshape(len(rows), idx.p.shape[1]),
+               verdict=names[[r["verdict"] for r in rows]],
+               reason=np.array([r["reason"] for r in rows], dtype=object))
+    for key, _ in _ROW_FIELDS:
+        if key in ("verdict", "n_samples"):
+            continue
+        new[key] = np.array([r[key] for r in rows]).astype(getattr(idx, key).dtype)
+    return StoredIndex(**{k: np.concatenate((getattr(idx, k), v)) for k, v in new.items()})
+
+
+def _ranges(start: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """The concatenated ranges start[i] .. start[i] + count[i] - 1."""
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.cumsum(count) - count
+    return np.repeat(start - offsets, count) + np.arange(total)
 
 
 @dataclass
@@ -249,10 +506,10 @@ class StoredIndex:
 
 def read_index(group: h5py.Group) -> StoredIndex:
     t = group["traj"]
-    codes = [str(c) for c in group.attrs["codes"]]
-    verdict = np.array([codes[int(v)] for v in t["verdict"][...]], dtype=object)
-    reason = np.array([r.decode() if isinstance(r, bytes) else r for r in t["reason"][...]],
-                      dtype=object)
+    codes = np.array([str(c) for c in group.attrs["codes"]], dtype=object)
+    verdict = codes[t["verdict"][...].astype(np.intp)]
+    reason = np.empty(t["reason"].shape[0], dtype=object)
+    reason[:] = list(t["reason"].asstr()[...])
     return StoredIndex(p=t["p"][...], norm=t["norm"][...], verdict=verdict, reason=reason,
                        t_decided=t["t_decided"][...], pass_=t["pass"][...], ray=t["ray"][...],
                        round=t["round"][...], modulus=t["modulus"][...], steps=t["steps"][...],

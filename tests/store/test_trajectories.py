@@ -1,6 +1,7 @@
 """Trajectory sets: what the engine delivers in chunks comes back whole from the file."""
 
 import h5py
+import pytest
 import numpy as np
 
 from roa_cli.store.trajectories import SampleReader, TrajectorySet, read_index
@@ -82,3 +83,114 @@ def test_interrupted_round_leaves_no_pieces_for_reused_rows(tmp_path, monkeypatc
         t, x, _ = SampleReader(f["set"]).samples(0)
         assert np.allclose(x[:, 0], [1.0, 1.0]) and t.size == 2
         assert f["set/traj/n_samples"][0] == 2
+
+
+def _drive(path, monkeypatch, flush_samples, budget, write_samples, compiled=True, seed=0):
+    """Random batches delivered as the engine does (ragged chunks, verdicts in any order,
+    flushes between and inside batches) to a TrajectorySet and to the engine's in-memory
+    Collector; returns the collector's trajectories by batch id and the rows by batch id."""
+    import roa_cli.store.trajectories as T
+    from roa_cli.dde.solve import Collector
+
+    monkeypatch.setattr(T, "_FLUSH_SAMPLES", flush_samples)
+    monkeypatch.setattr(T, "_BUDGET_SAMPLES", budget)
+    monkeypatch.setattr(T, "_WRITE_SAMPLES", write_samples)
+    monkeypatch.setattr(T, "_POOL_MIN", min(write_samples, 1 << 16))   # small: compactions
+    if not compiled:
+        monkeypatch.setattr(T, "_JITTED", {"_pack_loop": None, "_gather_loop": None})
+    rng = np.random.default_rng(seed)
+    n, L = 2, 7
+    col = Collector(n, 0.5)
+    rows = {}
+    with h5py.File(path, "w") as f:
+        ts = TrajectorySet(f.create_group("set"), n=n, m=1, output_step=0.5)
+        next_id = 100
+        for batch in range(4):
+            B = int(rng.integers(1, 9))
+            ids = next_id + np.arange(B)
+            next_id += B + 3
+            ts.expect(ids, ids[:, None] * 1.0, ids * 0.5, [batch] * B, [-1] * B, [batch] * B,
+                      [1.0] * B)
+            live = ids.copy()
+            k0 = 0
+            while live.size:
+                done = rng.random(live.size) < 0.25
+                if k0 > 60:
+                    done[:] = True
+                # running rows deliver the whole chunk, decided ones up to their verdict
+                counts = np.where(done, rng.integers(0, L + 1, live.size), L)
+                x = rng.normal(size=(live.size, L + 2, n))
+                r = rng.normal(size=(live.size, L + 2))
+                ts.chunk(live, k0, counts, x, r)
+                col.chunk(live, k0, counts, x, r)
+                if done.any():
+                    d = live[done]
+                    v = [["converged", "diverged", "escaped"][int(i) % 3] for i in d]
+                    args = (d, v, d * 0.25, [f"why {i}" for i in d], d * 2, d % 5)
+                    ts.verdicts(*args)
+                    col.verdicts(*args)
+                    live = live[~done]
+                if rng.random() < 0.3:
+                    ts.flush()
+                k0 += L
+            ts.flush()
+            rows.update({int(t): ts.rows[int(t)] for t in ids})
+            assert ts.index().norm.size == ts.count
+    return {tr.id: tr for tr in col.trajectories()}, rows
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("limits", [(1 << 15, 1 << 22, 1 << 20), (5, 40, 3), (9, 25, 64),
+                                    (50, 200, 8)])
+def test_every_trajectory_reads_back_as_delivered(tmp_path, monkeypatch, limits, compiled):
+    """Ragged chunks, early pieces of long trajectories (small per-trajectory and global
+    buffers), writes of every size, flushes mid-batch: each stored trajectory is exactly what
+    the engine delivered (samples bit for bit, t = k * output_step), its index row its
+    metadata, its pieces contiguous and pointing at it; no piece is left provisional."""
+    path = tmp_path / "t.h5"
+    ref, rows = _drive(path, monkeypatch, *limits, compiled=compiled)
+    with h5py.File(path, "r") as f:
+        g = f["set"]
+        idx = read_index(g)
+        rd = SampleReader(g)
+        assert len(idx) == len(ref) and np.all(rd.traj >= 0)
+        for tid, tr in ref.items():
+            row = rows[tid]
+            t, x, r = rd.samples(row)
+            np.testing.assert_array_equal(x, tr.x)
+            np.testing.assert_array_equal(r, tr.r)
+            np.testing.assert_array_equal(t, tr.t)
+            assert (idx.verdict[row], idx.reason[row], idx.t_decided[row], idx.steps[row],
+                    idx.rejected[row]) == (tr.verdict, tr.reason, tr.t_decided, tr.steps,
+                                           tr.rejected)
+            assert idx.norm[row] == tid * 0.5 and idx.p[row, 0] == tid
+            assert g["traj/n_samples"][row] == tr.x.shape[0]
+            mine = np.flatnonzero(rd.traj == row)
+            k0, count = rd.k0[mine], rd.count[mine]
+            order = np.argsort(k0)
+            assert np.all(k0[order][1:] == (k0 + count)[order][:-1])    # no gaps, no overlap
+
+
+def test_in_memory_index_is_the_file_index(tmp_path):
+    """TrajectorySet.index(): the rows already in the file (a re-run onto it) and every row
+    flushed since, with the dtypes and values read_index gives."""
+    path = tmp_path / "t.h5"
+    for run in range(2):
+        with h5py.File(path, "a") as f:
+            g = f.require_group("set")
+            ts = TrajectorySet(g, n=1, m=2, output_step=1.0)
+            for b in range(3):
+                ids = np.arange(4) + 10 * b
+                ts.expect(ids, np.arange(8.0).reshape(4, 2) + b, ids * 0.1, [run] * 4,
+                          [3, -1, 2, 7], [b] * 4, ids * 0.3)
+                ts.chunk(ids, 0, np.array([2, 0, 1, 2]), np.ones((4, 2, 1)), np.ones((4, 2)))
+                ts.verdicts(ids, ["converged", "escaped", "diverged", "undecided"],
+                            ids * 1.0, ["a", "b", "c", "d"], ids, ids)
+                ts.flush(durable=False)
+                mem, disk = ts.index(), read_index(g)
+                for name in ("p", "norm", "verdict", "reason", "t_decided", "pass_", "ray",
+                             "round", "modulus", "steps", "rejected"):
+                    a, b_ = getattr(mem, name), getattr(disk, name)
+                    assert a.dtype == b_.dtype
+                    np.testing.assert_array_equal(a, b_)
+            assert len(ts.index()) == 12 * (run + 1)
