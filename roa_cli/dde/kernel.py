@@ -43,7 +43,7 @@ compiles as constants (loops of known length, unrolled, zero weights dropped: W1
 fell by a factor 1.5 to 1.8 against the same code reading them from argument arrays), and the
 parallel driver :func:`_advance_all` calls it through a pointer. Both live in numba's disk
 cache (cache=True; the stepper keyed by its closure constants): the driver is compiled once
-per machine, a stepper once per tableau and shape (3 to 7 s on a quiet machine), and later
+per machine, a stepper once per tableau and shape (6 to 10 s on this 2-core machine), and later
 processes load them in well under a second. Every system of the same shape, every parameter
 value and every study shares them (only the small rhs is compiled per system and parameter
 values). Inlining the rhs into the stepper as well was measured 15 to 20 % faster still, but
@@ -529,7 +529,7 @@ def prepare_kernel(spec: tuple, args: tuple):
     """The kernel of ``spec`` (:func:`kernel_spec`) for the types of ``args`` (rhs, delays,
     div, bps, theta, ..., fpar, ipar: the arguments of ``advance_row`` up to ipar): a callable
     taking ``args``. Two compiled parts, both in numba's disk cache: the row stepper of
-    :func:`build_kernel`, specialised to the spec (keyed by its closure constants; 3 to 7 s
+    :func:`build_kernel`, specialised to the spec (keyed by its closure constants; 6 to 10 s
     per tableau and shape the first time on this machine), and the parallel driver
     :func:`_advance_all`, which takes the row stepper and the rhs as function pointers and so
     is compiled once per machine. Each compilation or cache load is timed in COMPILE_LOG.
