@@ -254,6 +254,9 @@ _JITTED: dict = {}
 
 #: the loop over rows of the parallel helpers: numba.prange once numba is imported
 _prange = range
+#: module functions that compiled functions call: compiled by _jitted (a numba dispatcher is
+#: callable from Python too, so the numpy paths are unaffected)
+_HELPERS = ("_np_maximum", "_np_fmax", "_euclid_at", "_window_max_row")
 
 
 def _jitted(fn, parallel: bool = False):
@@ -270,6 +273,10 @@ def _jitted(fn, parallel: bool = False):
             _JITTED[name] = None
         else:
             _prange = numba.prange
+            for helper in _HELPERS:   # called from compiled code: compiled first, by name
+                if not hasattr(globals()[helper], "py_func"):
+                    globals()[helper] = numba.njit(cache=True, error_model="numpy")(
+                        globals()[helper])
             _JITTED[name] = numba.njit(cache=True, error_model="numpy", parallel=parallel)(fn)
     return _JITTED[name]
 
@@ -1028,115 +1035,126 @@ _COMPILED_MAX: list = []
 
 
 def _compiled_max():
-    """roa_cli.dde.kernel.trailing_max_push where numba is installed (else None)."""
+    """The compiled _trailing_max_loop (None with COMPILED off or without numba; the tests
+    set _COMPILED_MAX to [None] for the numpy window)."""
+    if not COMPILED:
+        return None
     if not _COMPILED_MAX:
-        try:
-            from roa_cli.dde.kernel import trailing_max_push
-        except ImportError:   # pragma: no cover - numba missing
-            trailing_max_push = None
-        _COMPILED_MAX.append(trailing_max_push)
+        _COMPILED_MAX.append(_jitted(_trailing_max_loop))
     return _COMPILED_MAX[0]
 
 
 def _compiled_sup():
-    """roa_cli.dde.kernel.sup_norm_push where numba is installed (else None); off together
-    with the compiled window max."""
+    """The compiled, parallel _sup_push_loop; off (None) together with the compiled window
+    max, and then SlidingState.push takes the numpy path."""
     if _compiled_max() is None:
         return None
-    from roa_cli.dde.kernel import sup_norm_push
-    return sup_norm_push
+    return _jitted(_sup_push_loop, parallel=True)
+
+
+def _np_maximum(a, b):
+    """np.maximum of two floats: NaN propagates (a + b), ties keep a."""
+    if a != a or b != b:
+        return a + b
+    return b if b > a else a
+
+
+def _np_fmax(a, b):
+    """np.fmax of two floats: a NaN is ignored, ties keep a."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a >= b else b
+
+
+def _euclid_at(x, b, k, idx):
+    """euclid of x[b, k, idx]: 0 for no index, |x| for one, np.hypot folded left to right
+    (as np.hypot.reduce) for several."""
+    c = idx.shape[0]
+    if c == 0:
+        return 0.0
+    v = x[b, k, idx[0]]
+    if c == 1:
+        return abs(v)
+    for q in range(1, c):
+        v = math.hypot(v, x[b, k, idx[q]])
+    return v
+
+
+def _window_max_row(vals, prev_suffix, cur, cur_len, running, b, out):
+    """Row b of _TrailingWindow.push for op "max", operation for operation: the block prefix
+    is np.maximum.accumulate (NaN propagates), joined with np.fmax (NaN ignored) to the
+    running prefix and to the previous block's suffix, which is again np.maximum. vals (m,)
+    -> out (m,); prev_suffix (w + 1,) and cur (w,) are the row's, running[b] its running
+    prefix, all updated in place. Returns the row's new cur_len."""
+    m = vals.shape[0]
+    w = cur.shape[0]
+    cl = cur_len
+    run = running[b]
+    pos = 0
+    while pos < m:
+        take = m - pos
+        if w - cl < take:
+            take = w - cl
+        acc = 0.0
+        for i in range(take):
+            v = vals[pos + i]
+            acc = v if i == 0 else _np_maximum(acc, v)
+            pref = _np_fmax(run, acc)
+            out[pos + i] = _np_fmax(pref, prev_suffix[cl + i + 1])
+            cur[cl + i] = v
+            if i == take - 1:
+                run = pref
+        cl += take
+        pos += take
+        if cl == w:                             # np.maximum.accumulate(cur[::-1])[::-1]
+            a = cur[w - 1]
+            prev_suffix[w - 1] = a
+            for i in range(w - 2, -1, -1):
+                a = _np_maximum(a, cur[i])
+                prev_suffix[i] = a
+            cl = 0
+            run = -np.inf
+    running[b] = run
+    return cl
+
+
+def _trailing_max_loop(vals, prev_suffix, cur, cur_len, running, out):
+    """_TrailingWindow.push for op "max", compiled (_window_max_row for every row): vals
+    (B, m) -> out (B, m); updates prev_suffix (B, w + 1), cur (B, w), running (B,) in place
+    and returns the new cur_len (the same for every row)."""
+    cl = cur_len
+    for b in range(vals.shape[0]):
+        cl = _window_max_row(vals[b], prev_suffix[b], cur[b], cur_len, running, b, out[b])
+    return cl
 
 
 def _sup_push_loop(samples, hidx, pidx, outer, init_sup, K, k_first, prev_suffix, cur, cur_len,
                    running, out):
-    """SlidingState.push for sup kinds, compiled, one pass per row and rows in parallel: the
-    numpy path's operations in its order (as roa_cli.dde.kernel.sup_norm_push): ||x^I|| and
-    ||x^P|| as euclid (|x| for one state, np.hypot folded left to right), the trailing max of
-    _TrailingWindow (np.maximum.accumulate propagating NaN, joined by np.fmax), np.fmax with
-    the initial window's part (0 from k = K on), the outer norm as outer_norm (outer 1, 2, or
-    3 for inf). samples (B, m, n) -> out (B, m); prev_suffix, cur, running updated in place
-    (every row's block position moves from cur_len to (cur_len + m) % w)."""
+    """SlidingState.push for sup kinds, compiled, rows in parallel: the numpy path's
+    operations in its order. ||x^I|| (_euclid_at), its trailing max (_window_max_row),
+    np.fmax with the initial window's part (0 from k = K on), ||x^P|| and the outer norm as
+    outer_norm (outer 1, 2, or 3 for inf). samples (B, m, n) -> out (B, m); prev_suffix, cur,
+    running updated in place (every row's block position moves from cur_len to
+    (cur_len + m) % w)."""
     B, m, _ = samples.shape
-    w = cur.shape[1]
-    hc = hidx.shape[0]
-    pc = pidx.shape[0]
+    hv = np.empty((B, m))
     for b in _prange(B):
-        cl = cur_len
-        run = running[b]
-        pos = 0
-        while pos < m:
-            take = m - pos
-            if w - cl < take:
-                take = w - cl
-            acc = 0.0
-            for i in range(take):
-                k = pos + i
-                if hc == 0:
-                    v = 0.0
-                else:
-                    v = samples[b, k, hidx[0]]
-                    if hc == 1:
-                        v = abs(v)
-                    for q in range(1, hc):
-                        v = math.hypot(v, samples[b, k, hidx[q]])
-                if i == 0:
-                    acc = v
-                elif acc != acc or v != v:      # np.maximum: NaN propagates
-                    acc = acc + v
-                elif v > acc:
-                    acc = v
-                if run != run:                  # np.fmax(running, acc): NaN ignored
-                    pref = acc
-                elif acc != acc:
-                    pref = run
-                else:
-                    pref = run if run >= acc else acc
-                ps = prev_suffix[b, cl + i + 1]
-                if pref != pref:
-                    a = ps
-                elif ps != ps:
-                    a = pref
-                else:
-                    a = pref if pref >= ps else ps
-                cur[b, cl + i] = v
-                if i == take - 1:
-                    run = pref
-                g = k_first + k
-                ini = init_sup[b, g] if g < K else 0.0
-                if a != a:                      # np.fmax with the initial part
-                    a = ini
-                elif not (ini != ini) and ini > a:
-                    a = ini
-                if pc == 0:
-                    p = 0.0
-                else:
-                    p = samples[b, k, pidx[0]]
-                    if pc == 1:
-                        p = abs(p)
-                    for q in range(1, pc):
-                        p = math.hypot(p, samples[b, k, pidx[q]])
-                if outer == 1:
-                    r = a + p
-                elif outer == 2:
-                    r = math.hypot(a, p)
-                else:                           # np.maximum: NaN propagates
-                    r = a + p if (a != a or p != p) else (a if a >= p else p)
-                out[b, k] = r
-            cl += take
-            pos += take
-            if cl == w:                         # np.maximum.accumulate(cur[::-1])[::-1]
-                a = cur[b, w - 1]
-                prev_suffix[b, w - 1] = a
-                for i in range(w - 2, -1, -1):
-                    v = cur[b, i]
-                    if a != a or v != v:
-                        a = a + v
-                    elif v > a:
-                        a = v
-                    prev_suffix[b, i] = a
-                cl = 0
-                run = -np.inf
-        running[b] = run
+        for k in range(m):
+            hv[b, k] = _euclid_at(samples, b, k, hidx)
+        _window_max_row(hv[b], prev_suffix[b], cur[b], cur_len, running, b, out[b])
+        for k in range(m):
+            g = k_first + k
+            a = _np_fmax(out[b, k], init_sup[b, g] if g < K else 0.0)
+            p = _euclid_at(samples, b, k, pidx)
+            if outer == 1:
+                r = a + p
+            elif outer == 2:
+                r = math.hypot(a, p)
+            else:
+                r = _np_maximum(a, p)
+            out[b, k] = r
 
 
 class _TrailingWindow:
@@ -1175,7 +1193,7 @@ class _TrailingWindow:
         B, m = vals.shape
         out = np.empty((B, m))
         if self.op == "max" and m and _compiled_max() is not None:
-            # the same operations in one compiled pass (roa_cli.dde.kernel.trailing_max_push)
+            # the same operations in one compiled pass (_trailing_max_loop)
             self.cur_len = int(_compiled_max()(np.ascontiguousarray(vals, dtype=float),
                                                self.prev_suffix, self.cur, self.cur_len,
                                                self.running, out))
@@ -1280,10 +1298,8 @@ class SlidingState:
         return new
 
     def _push_compiled(self, samples: np.ndarray) -> np.ndarray:
-        """push for sup kinds in one compiled pass over the rows in parallel (_sup_push_loop;
-        roa_cli.dde.kernel.sup_norm_push serially where that is not available): the numpy
-        path's operations (tests/test_norms.py and tests/dde/test_kernel.py pin the
-        equality)."""
+        """push for sup kinds in one compiled pass over the rows in parallel (_sup_push_loop):
+        the numpy path's operations (tests/test_norms.py pins the equality)."""
         B, m, _ = samples.shape
         win = self._max
         init = self.initial.sup
@@ -1297,15 +1313,9 @@ class SlidingState:
         pidx = self.norm.point_idx.astype(np.int64)
         samples = np.asarray(samples, dtype=float)
         init = np.ascontiguousarray(init, dtype=float)
-        fused = _jitted(_sup_push_loop, parallel=True)
-        if fused is not None:
-            fused(samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
-                  win.cur_len, win.running, out)
-            win.cur_len = (win.cur_len + m) % win.w
-        else:
-            win.cur_len = int(_compiled_sup()(
-                samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
-                win.cur_len, win.running, np.empty((B, m)), out))
+        _compiled_sup()(samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
+                        win.cur_len, win.running, out)
+        win.cur_len = (win.cur_len + m) % win.w
         self.k += m
         return out
 

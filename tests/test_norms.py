@@ -597,11 +597,11 @@ def test_compiled_initial_window_is_the_numpy_one(numpy_only, hist, dt):
 
 
 @pytest.mark.parametrize("outer", [1.0, 2.0, math.inf])
-@pytest.mark.parametrize("history", [(1,), (0, 2), ()])
-def test_parallel_sup_push_is_the_serial_and_numpy_one(monkeypatch, outer, history):
-    """SlidingState.push of sup norms: the parallel compiled pass, the serial one of
-    roa_cli.dde.kernel and the numpy path give the same r bit for bit (uneven chunks, rows
-    dropped, NaN, inf and huge values)."""
+@pytest.mark.parametrize("history", [(1,), (0, 2), (0, 1, 2), ()])
+def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history):
+    """SlidingState.push of sup norms (PC and quotient; one, several or no history states;
+    every outer p): the parallel compiled pass and the numpy path give the same r bit for bit
+    (uneven chunks, rows dropped, NaN, inf and huge values)."""
     from roa_cli import norms
 
     rng = np.random.default_rng(8)
@@ -625,14 +625,60 @@ def test_parallel_sup_push_is_the_serial_and_numpy_one(monkeypatch, outer, histo
                 outs.append(st.push(samples[rows, a:b]))
         return outs
 
+    assert norms._compiled_sup() is not None
     fused = run()
-    monkeypatch.setattr(norms, "COMPILED", False)     # the kernel's serial pass
-    serial = run()
-    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])  # numpy
+    monkeypatch.setattr(norms, "COMPILED", False)
+    assert norms._compiled_sup() is None and norms._compiled_max() is None
     ref = run()
-    for a, b, c in zip(fused, serial, ref):
-        np.testing.assert_array_equal(a, c)
-        np.testing.assert_array_equal(b, c)
+    for a, b in zip(fused, ref):
+        np.testing.assert_array_equal(a, b)
+
+
+# ----------------------------------------------------------------------------------------------
+# the compiled sliding-window max (norms._trailing_max_loop) against the numpy reference
+
+
+def _numpy_window(monkeypatch):
+    """Make roa_cli.norms use its numpy _TrailingWindow (the reference semantics)."""
+    from roa_cli import norms
+    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])
+
+
+def test_compiled_window_max_is_the_numpy_one(monkeypatch):
+    """Random chunk lengths (shorter and longer than the window), NaN and inf values, rows
+    dropped between pushes: the compiled push gives the numpy push's numbers bit for bit."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(3)
+    B, w = 9, 7
+    vals = rng.uniform(0, 2, size=(B, 120))
+    vals[2, 5] = np.nan
+    vals[4, 30:33] = np.nan
+    vals[5, 50] = np.inf
+    cuts = [0, 1, 4, 11, 12, 30, 31, 60, 77, 120]
+    drops = {4: np.array([0, 1, 2, 4, 5, 6, 8]), 6: np.array([0, 2, 3, 4, 6])}
+
+    def run():
+        win = norms._TrailingWindow(B, w, "max")
+        rows = np.arange(B)
+        outs = []
+        for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+            if j in drops:
+                win = win.rows(drops[j])
+                rows = rows[drops[j]]
+            outs.append(win.push(vals[rows, a:b]))
+        return outs
+
+    assert norms._compiled_max() is not None
+    fast = run()
+    _numpy_window(monkeypatch)
+    ref = run()
+    for a, b in zip(ref, fast):
+        np.testing.assert_array_equal(a, b)
+    # and the numpy window is the definition: the max of the last w values
+    full = norms._TrailingWindow(1, w, "max").push(vals[:1])
+    brute = [np.max(vals[0, max(0, k - w + 1):k + 1]) for k in range(120)]
+    np.testing.assert_array_equal(full[0], brute)
 
 
 def _golden_one_call_per_iteration(f, lo, hi, scale):

@@ -321,53 +321,6 @@ def test_backend_selection():
     assert integrate(plain, table, opt, NeverSmall())[0].verdict == "undecided"
 
 
-# ---------------------------------------------------------------------------------------------
-# the compiled sliding-window max (kernel.trailing_max_push) against the numpy reference
-
-
-def _numpy_window(monkeypatch):
-    """Make roa_cli.norms use its numpy _TrailingWindow (the reference semantics)."""
-    from roa_cli import norms
-    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])
-
-
-def test_compiled_window_max_is_the_numpy_one(monkeypatch):
-    """Random chunk lengths (shorter and longer than the window), NaN and inf values, rows
-    dropped between pushes: the compiled push gives the numpy push's numbers bit for bit."""
-    from roa_cli import norms
-
-    rng = np.random.default_rng(3)
-    B, w = 9, 7
-    vals = rng.uniform(0, 2, size=(B, 120))
-    vals[2, 5] = np.nan
-    vals[4, 30:33] = np.nan
-    vals[5, 50] = np.inf
-    cuts = [0, 1, 4, 11, 12, 30, 31, 60, 77, 120]
-    drops = {4: np.array([0, 1, 2, 4, 5, 6, 8]), 6: np.array([0, 2, 3, 4, 6])}
-
-    def run():
-        win = norms._TrailingWindow(B, w, "max")
-        rows = np.arange(B)
-        outs = []
-        for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
-            if j in drops:
-                win = win.rows(drops[j])
-                rows = rows[drops[j]]
-            outs.append(win.push(vals[rows, a:b]))
-        return outs
-
-    assert norms._compiled_max() is not None
-    fast = run()
-    _numpy_window(monkeypatch)
-    ref = run()
-    for a, b in zip(ref, fast):
-        np.testing.assert_array_equal(a, b)
-    # and the numpy window is the definition: the max of the last w values
-    full = norms._TrailingWindow(1, w, "max").push(vals[:1])
-    brute = [np.max(vals[0, max(0, k - w + 1):k + 1]) for k in range(120)]
-    np.testing.assert_array_equal(full[0], brute)
-
-
 def _swing_study_run(x0, t_end, family_table):
     from roa_cli.norms import make_norm
     from roa_cli.study.load import load_study
@@ -391,7 +344,7 @@ def test_engine_results_do_not_depend_on_the_window_implementation(monkeypatch, 
     from roa_cli import norms
     from roa_cli.dde.initial import sampled_table
 
-    os.chdir(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     x0 = np.array([[0.1, 0.1], [-0.2, -0.65], [0.5, -0.5], [0.0, 0.8], [-0.6, 0.3], [1.2, 1.2],
                    [0.45, 0.78], [0.0, -0.7], [0.0, -2.5]])
     if kind == "constant":
@@ -403,7 +356,7 @@ def test_engine_results_do_not_depend_on_the_window_implementation(monkeypatch, 
                            x0[:, 1:] * wave[None, :]], axis=2)
         table = sampled_table(theta, values)
     fast, norm, _ = _swing_study_run(x0, 600.0, table)
-    _numpy_window(monkeypatch)
+    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])
     ref, _, _ = _swing_study_run(x0, 600.0, table)
     assert {t.verdict for t in ref} >= {"converged", "diverged"}
     for a, b in zip(ref, fast):
@@ -417,47 +370,6 @@ def test_engine_results_do_not_depend_on_the_window_implementation(monkeypatch, 
             HistoryTable(table.theta, table.values[i:i + 1], table.slopes[i:i + 1],
                          table.breaks), 0.05))
         np.testing.assert_array_equal(state.push(tr.x[None])[0], tr.r)
-
-
-@pytest.mark.parametrize("outer", [1.0, 2.0, math.inf])
-@pytest.mark.parametrize("history", [(0,), (1, 2), (0, 1, 2), ()])
-def test_compiled_sup_norm_push_is_the_numpy_one(monkeypatch, outer, history):
-    """SlidingState.push of sup norms (PC and quotient; one, several or no history states;
-    every outer p), fed in uneven chunks with NaN, inf and huge values, rows dropped between
-    pushes: the compiled pass returns the numpy path's r bit for bit."""
-    from roa_cli import norms
-
-    rng = np.random.default_rng(5)
-    B, n, dt, tau = 6, 3, 0.05, 1.03     # tau / dt not an integer: a partial panel
-    point = [i for i in range(n) if i not in history]
-    norm = norms.QuotientNorm(("a", "b", "c"), tau, history, point, outer)
-    x0 = rng.normal(size=(B, n))
-    table = constant_table(x0, tau)
-    samples = rng.normal(size=(B, 90, n)) * np.exp(rng.normal(size=(B, 90, 1)))
-    samples[1, 7, 0] = np.nan
-    samples[2, 40, 1] = np.inf
-    samples[3, 41:, 2] = 1e300
-    cuts = [0, 3, 4, 25, 70, 71, 90]
-
-    def run():
-        st = norm.sliding_state(norm.initial_window(table, dt))
-        rows = np.arange(B)
-        outs = []
-        for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
-            if j == 3:
-                rows = rows[[0, 1, 3, 5]]
-                st = st.rows(np.array([0, 1, 3, 5]))
-            with np.errstate(all="ignore"):
-                outs.append(st.push(samples[rows, a:b]))
-        return outs
-
-    assert norms._compiled_sup() is not None
-    fast = run()
-    _numpy_window(monkeypatch)
-    assert norms._compiled_sup() is None
-    ref = run()
-    for a, b in zip(ref, fast):
-        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
