@@ -3,6 +3,7 @@
 import ast
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -172,8 +173,11 @@ def test_kernels_are_cached_per_process_and_on_disk(all_system):
     if folder is not None:
         files = sorted(p.name for p in folder.glob("roa_rhs_*.py"))
         assert files
-        index = list((folder / "__pycache__").glob("roa_rhs_*.nbi"))
-        assert index, "numba wrote no cache index next to the generated source"
+        # next to the generated source, or under NUMBA_CACHE_DIR where that is set
+        numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+        where = Path(numba_dir) if numba_dir else folder / "__pycache__"
+        index = list(where.rglob("roa_rhs_*.nbi"))
+        assert index, f"numba wrote no cache index for the generated source under {where}"
 
 
 def test_cache_can_be_switched_off(monkeypatch, tmp_path):
