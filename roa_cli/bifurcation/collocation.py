@@ -101,10 +101,17 @@ class Basis:
 
     def evaluate(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Values and u-derivatives of the m + 1 basis functions at u (N,): (N, m + 1) each."""
+        return self.values(u), self.derivatives(u)
+
+    def values(self, u: np.ndarray) -> np.ndarray:
+        """The values alone (the first part of :meth:`evaluate`)."""
         x = 2.0 * np.asarray(u, dtype=float) - 1.0
-        vals = npleg.legvander(x, self.m) @ self.C
-        ders = npleg.legvander(x, self.m - 1) @ self.Cd
-        return vals, ders
+        return npleg.legvander(x, self.m) @ self.C
+
+    def derivatives(self, u: np.ndarray) -> np.ndarray:
+        """The u-derivatives alone (the second part of :meth:`evaluate`)."""
+        x = 2.0 * np.asarray(u, dtype=float) - 1.0
+        return npleg.legvander(x, self.m - 1) @ self.Cd
 
 
 @lru_cache(maxsize=32)
@@ -176,20 +183,22 @@ class Profile:
     def n(self) -> int:
         return self.values.shape[1]
 
-    def _local(self, s):
+    def _local(self, s, derivative: bool):
+        """(interval, basis values or u-derivatives at s, the interval's node values)."""
         i, u = self.mesh.locate(s)
-        B, dB = self.mesh.basis.evaluate(u)
+        basis = self.mesh.basis
+        B = basis.derivatives(u) if derivative else basis.values(u)
         Zl = self.values[self.mesh.node_index[i]]       # (N, m + 1, n)
-        return i, B, dB, Zl
+        return i, B, Zl
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """z(s) for s (N,) (any real s, periodic): (N, n)."""
-        _, B, _, Zl = self._local(np.atleast_1d(s))
+        _, B, Zl = self._local(np.atleast_1d(s), derivative=False)
         return np.einsum("nj,njk->nk", B, Zl)
 
     def derivative(self, s: np.ndarray) -> np.ndarray:
         """z'(s) (derivative in normalised time; one-sided from the right at mesh points)."""
-        i, _, dB, Zl = self._local(np.atleast_1d(s))
+        i, dB, Zl = self._local(np.atleast_1d(s), derivative=True)
         return np.einsum("nj,njk->nk", dB, Zl) / self.mesh.h[i][:, None]
 
     def on(self, mesh: Mesh) -> "Profile":
