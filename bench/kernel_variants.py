@@ -1,0 +1,123 @@
+"""Where the fixed-step kernel's time goes: the rk4 throughput workload (bench/w1.py,
+rk4-throughput) with variants of the row stepper that leave one part of a step out.
+
+    python bench/kernel_variants.py                      # all variants, 3 rounds
+    python bench/kernel_variants.py base norec --rounds 5
+    python bench/kernel_variants.py base --chunk 50      # each row through t_end in one call
+
+Variants (the numbers they give are wrong on purpose; only their time counts):
+  base      the row stepper as it is
+  norhs     no rhs call (k = -y instead)
+  nolookup  no delayed-value lookups (xd keeps its zeros)
+  noout     no output samples written
+  norec     every step record written into slot 0 (records stay in cache, no compaction)
+
+Each variant is generated from roa_cli/dde/kernel.py's build_kernel source by a textual
+edit, in a temporary module (never installed). Variants run in alternation, one process each,
+``--rounds`` times, and the fastest kernel time of each is kept: this machine's speed drifts by
+up to 1.5x within minutes, so a variant measured minutes after another is no comparison.
+Prints kernel trajectory-steps per second and its ratio to base (per step: a variant whose
+wrong numbers make rows diverge early takes fewer steps). One thread, 10^4
+trajectories, t_end 50 (1000 steps each), no early verdicts. Not part of ``make test``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+EDITS = {
+    "norhs": [("rhs(yi, xd, kout)", "for m in range(n):\n"
+               "                    kout[m] = -yi[m]")],
+    "nolookup": [("                for k in range(K):\n                    sq = s_base",
+                  "                for k in range(0):\n                    sq = s_base")],
+    "noout": [("for kk in range(nextk, k_hi + 1):", "for kk in range(nextk, nextk):")],
+    "norec": [("            slot = count[q]\n", "            slot = 0\n"),
+              ("            count[q] = slot + 1\n", "")],
+}
+VARIANTS = ["base", *EDITS]
+
+
+def variant_source(name: str) -> str:
+    """A module defining build_kernel with the variant's edit applied."""
+    src = (ROOT / "roa_cli" / "dde" / "kernel.py").read_text()
+    start = src.index("def build_kernel(")
+    end = src.index("# ---------------------------------------------------------------------------"
+                    "------------------\n# all rows")
+    body = src[start:end]
+    for old, new in EDITS.get(name, []):
+        if old not in body:
+            raise SystemExit(f"variant {name}: the kernel source no longer contains {old!r}")
+        body = body.replace(old, new)
+    head = ("import math\nimport numpy as np\nfrom roa_cli.dde.kernel import *  # noqa\n"
+            "from roa_cli.dde.kernel import _compact, _EPS  # noqa\n\n\n")
+    return head + body
+
+
+def child(name: str, chunk: float, side: int) -> None:
+    """One measurement in this process: prints a JSON line."""
+    sys.path.insert(0, str(HERE))
+    import numpy as np
+
+    import w1
+    from roa_cli.dde import kernel
+
+    folder = Path(tempfile.mkdtemp(prefix="roa-kv-"))
+    (folder / f"kv_{name}.py").write_text(variant_source(name))
+    sys.path.insert(0, str(folder))
+    module = __import__(f"kv_{name}")
+    kernel.build_kernel = module.build_kernel
+    g = np.linspace(-0.5, 0.5, side)
+    p1, p2 = np.meshgrid(g, g, indexing="ij")
+    x0 = np.stack([p1.ravel(), p2.ravel()], axis=1)
+    res = w1.roa_run("numba", "rk4", 1, x0=x0, t_end=50.0, norm=w1.NoVerdicts(), chunk=chunk)
+    steps = int(np.sum(res["steps"]))
+    print(json.dumps({"variant": name, "kernel_s": res["kernel_wall"], "wall_s": res["wall"],
+                      "steps": steps}))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("variants", nargs="*", help=f"some of {', '.join(VARIANTS)} (default: all)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--chunk", type=float, default=5.0, help="chunk_time (default 5)")
+    ap.add_argument("--side", type=int, default=100, help="grid side (side^2 trajectories)")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        return child(args.child, args.chunk, args.side)
+    names = args.variants or VARIANTS
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        ap.error(f"unknown variant(s) {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_NUM_THREADS="1")
+    best: dict[str, dict] = {}
+    for rnd in range(args.rounds):
+        for name in names:
+            cmd = [sys.executable, __file__, "--child", name, "--chunk", str(args.chunk),
+                   "--side", str(args.side)]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True,
+                                 cwd=tempfile.gettempdir())
+            res = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"round {rnd + 1} {name}: kernel {res['kernel_s']:.2f} s", file=sys.stderr)
+            if name not in best or res["kernel_s"] < best[name]["kernel_s"]:
+                best[name] = res
+    ref = best.get("base")
+    for name in names:
+        r = best[name]
+        rate = r["steps"] / r["kernel_s"]
+        rel = f", {rate / (ref['steps'] / ref['kernel_s']):.2f} x base" if ref else ""
+        print(f"{name:9s} kernel {r['kernel_s']:.2f} s for {r['steps']} steps, "
+              f"{rate:.3g} trajectory-steps/s{rel}")
+
+
+if __name__ == "__main__":
+    main()
