@@ -589,6 +589,30 @@ if HAVE_NUMBA:
         def signature(self):
             return self._sig
 
+    def _install_address_shortcut() -> None:
+        """numba's unboxing of a first-class function argument calls
+        numba.experimental.function_type._get_wrapper_address(obj, sig) (looked up by name at
+        every call), which first asks ``sig.is_precise()``: for the row stepper's 40 argument
+        types that is a quarter of an idle kernel call (measured: 51 -> 37 us per call; W2 makes
+        some 10^4 calls). A _FunctionPointer was built for a concrete signature, so its
+        address is returned directly; everything else goes to numba's function."""
+        from numba.experimental import function_type as ft
+
+        original = getattr(ft, "_get_wrapper_address", None)
+        if original is None or getattr(original, "roa_shortcut", False):
+            return
+
+        def get_wrapper_address(func, sig):
+            if type(func) is _FunctionPointer:
+                return func._addr
+            return original(func, sig)
+
+        get_wrapper_address.roa_shortcut = True
+        get_wrapper_address.original = original
+        ft._get_wrapper_address = get_wrapper_address
+
+    _install_address_shortcut()
+
 
 def _log_compile(part: str, spec: tuple, seconds: float, hit: bool) -> None:
     COMPILE_LOG.append({"part": part, "seconds": seconds, "cache_hit": hit, "method": spec[0],
