@@ -89,8 +89,7 @@ WHY_NONE, WHY_UNDERFLOW, WHY_DIVERGED, WHY_STEP_LIMIT = 0, 1, 2, 3
 # float parameters (FPAR) and integer parameters (IPAR), by index
 F_RTOL, F_ATOL, F_SAFETY, F_MINF, F_MAXF, F_EXPO, F_CAP, F_TAUMAX, F_TCHUNK, F_DT, F_HFIX = \
     range(11)
-I_K0, I_MAXSTEPS, I_ADAPTIVE, I_FSAL, I_BLOCKS = range(5)   # ADAPTIVE, FSAL: informational
-# (the compiled kernel takes both from its tableau, see build_kernel)
+I_K0, I_MAXSTEPS, I_BLOCKS = range(3)   # (adaptive and FSAL come with the tableau)
 
 #: rows are dealt round-robin to this many blocks per thread (load balance in prange)
 BLOCKS_PER_THREAD = 16
@@ -634,11 +633,6 @@ def entry_point(disp):
         return disp
 
 
-def run_kernel(spec: tuple, *args) -> int:
-    """Compile if needed and call once (the driver keeps the prepared kernel instead)."""
-    return int(prepare_kernel(spec, args)(*args))
-
-
 # ---------------------------------------------------------------------------------------------
 # the driver's view
 
@@ -669,8 +663,6 @@ class NumbaAdvance:
         self.tv = _c(table.values, np.float64)
         self.ts = _c(table.slopes, np.float64)
         self.tab = tab
-        self.fsal = bool(tab.fsal)
-        self.adaptive = bool(tab.adaptive)
         self.calls = 0
         self._kernel = None
 
@@ -710,8 +702,8 @@ class NumbaAdvance:
             raise ValueError("the sample buffer must be a C-contiguous float64 array")
         fpar = np.array([ctrl.rtol, ctrl.atol, ctrl.safety, ctrl.min_factor, ctrl.max_factor,
                          -1.0 / (ctrl.q + 1), cap, tau_max, t_chunk, dt, options.h_fixed])
-        ipar = np.array([k0, options.max_steps, int(self.adaptive), int(self.fsal),
-                         BLOCKS_PER_THREAD * self.threads], dtype=np.int64)
+        ipar = np.array([k0, options.max_steps, BLOCKS_PER_THREAD * self.threads],
+                        dtype=np.int64)
         why = np.zeros(R, dtype=np.int64)
         wval = np.zeros((R, 3))
         delays_a = np.array(delays, dtype=np.float64)
