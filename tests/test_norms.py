@@ -681,37 +681,27 @@ def test_compiled_window_max_is_the_numpy_one(monkeypatch):
     np.testing.assert_array_equal(full[0], brute)
 
 
-def _golden_one_call_per_iteration(f, lo, hi, scale):
-    """The golden-section search with one evaluation per iteration (the definition)."""
-    from roa_cli.norms import _GOLDEN_ITERS
-
-    r = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo.copy(), hi.copy()
-    c = b - r * (b - a)
-    d = a + r * (b - a)
-    fc, fd = f(c), f(d)
-    best = np.fmax(fc, fd)
-    stop = 4.0 * np.spacing(max(scale, 1e-300))
-    for _ in range(_GOLDEN_ITERS):
-        if np.all(b - a <= stop):
-            break
-        left = fc >= fd
-        b = np.where(left, d, b)
-        a = np.where(left, a, c)
-        new = np.where(left, b - r * (b - a), a + r * (b - a))
-        fnew = f(new)
-        c, d = np.where(left, new, d), np.where(left, c, new)
-        fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
-        best = np.fmax(best, fnew)
-    return best
-
-
 @pytest.mark.parametrize("depth", [1, 2, 3, 4, 7])
-def test_speculative_golden_section_is_one_call_per_iteration(depth):
+def test_speculative_golden_section_is_one_call_per_iteration(monkeypatch, depth):
     """Evaluating the next iterations' points on every branch in one call: the same result
-    bit for bit (smooth peaks off the grid, flat rows, zero-width and wide brackets, the
-    iteration limit), and the family norms of the swing study unchanged."""
+    bit for bit as the numpy loop with one call per iteration (the definition; _golden_max
+    with COMPILED off), for smooth peaks off the grid, flat rows, zero-width and wide
+    brackets and the iteration limit."""
     from roa_cli import norms
+
+    def one_call_per_iteration(fun, lo, hi, scale):
+        calls = []
+
+        def counted(th):
+            calls.append(np.size(th))
+            return fun(th)
+
+        with monkeypatch.context() as m:
+            m.setattr(norms, "COMPILED", False)
+            out = norms._golden_max(counted, lo, hi, scale)
+        assert len(calls) <= norms._GOLDEN_ITERS + 2
+        assert all(size == lo.size for size in calls)   # one point per bracket and call
+        return out
 
     rng = np.random.default_rng(12)
     B, C = 9, 4
@@ -728,7 +718,8 @@ def test_speculative_golden_section_is_one_call_per_iteration(depth):
     hi[0] = lo[0]                                          # zero-width brackets
     hi[1, :2] = lo[1, :2] + 1.5                            # wide ones
     flat = lambda th: np.ones_like(th)                     # noqa: E731 - every value ties
+    assert norms._jitted(norms._golden_points_loop) is not None   # the speculative path runs
     for fun in (f, flat):
         for scale in (1.0, 20.0, 1e-6):
             np.testing.assert_array_equal(norms._golden_max(fun, lo, hi, scale, depth),
-                                          _golden_one_call_per_iteration(fun, lo, hi, scale))
+                                          one_call_per_iteration(fun, lo, hi, scale))
