@@ -36,9 +36,7 @@ class LazyGroup(click.Group):
         self.lazy = dict(lazy)
 
     def list_commands(self, ctx):
-        return sorted(set(super().list_commands(ctx)) | set(self.lazy),
-                      key=lambda name: (list(self.lazy).index(name) if name in self.lazy
-                                        else len(self.lazy), name))
+        return list(self.lazy) + sorted(set(self.commands) - set(self.lazy))
 
     def get_command(self, ctx, name):
         if name in self.lazy and name not in self.commands:
