@@ -232,6 +232,14 @@ class System:
                             lambda: (np.zeros(self.n), np.zeros((self.K, self.n)),
                                      np.zeros(self.n)))
 
+    def numba_rhs_tile(self) -> Callable:
+        """The njit kernel ``rhs_tile(w)`` on codegen.TILE trajectories at once (x, xd and out
+        in one work array, codegen.tile_layout), lane by lane equal to :meth:`numba_rhs` bit
+        for bit; for the lock-step fixed-step kernel (roa_cli.dde.lockstep)."""
+        size = codegen.tile_layout(self.n, self.K)["size"]
+        return self._kernel("rhs_tile", codegen.rhs_tile_source, ("w",),
+                            lambda: (np.zeros(size),))
+
     def numba_jac(self) -> Callable:
         """The njit kernel ``jac(x, xd, A0, A)`` (A0 (n, n), A (K, n, n), all entries set)."""
         return self._kernel("jac", codegen.jac_source, ("x", "xd", "A0", "A"),

@@ -6,16 +6,21 @@ one assignment to a temporary ``v<i>``, names become array element accesses with
 indices (``x[1]``, ``xd[0, 1]``), numbers are printed with ``repr(float)`` (``math.inf``,
 ``math.nan`` for the non-finite ones), functions map to ``math.*`` and ``sign``, ``at0``,
 ``step``, ``min``, ``max`` to inline conditional expressions with numpy's semantics (nan
-propagates through min/max and sign). Before it is compiled the source is audited: only the
-function's arguments, the temporaries and ``math.<function>`` may appear. It is executed by
-``exec`` into a namespace holding nothing but ``math`` (no builtins), then ``numba.njit`` with
-``error_model="numpy"`` (1/0 = inf rather than ZeroDivisionError).
+propagates through min/max and sign), ``sin``/``cos`` to :mod:`roa_cli.expr.vmath` (libm to
+within 1 ulp, vectorisable). Before it is compiled the source is audited: only the function's
+arguments, the temporaries, ``math.<function>``, ``vmath.<function>`` and, in a tile
+function, one ``for l in range(<int>)`` lane loop may appear. It is executed by ``exec`` into
+a namespace holding nothing but ``math``, ``vmath`` and ``range`` (no builtins), then
+``numba.njit`` with ``error_model="numpy"`` (1/0 = inf rather than ZeroDivisionError).
 
 Kernels (per distinct delay index k = 0..K-1, see :class:`roa_cli.system.System`):
 
 - ``rhs(x, xd, out)``: x (n,), xd (K, n) with xd[k, i] = x_i(t - tau_k), out (n,);
 - ``jac(x, xd, A0, A)``: A0 (n, n) = df_i/dx_j(t), A (K, n, n) = df_i/dx_j(t - tau_k); every
-  entry is written.
+  entry is written;
+- ``rhs_tile(w)``: the rhs on a tile of TILE trajectories in lock step (the fixed-step
+  kernel, roa_cli.dde.lockstep), x, xd, out at the offsets of :func:`tile_layout` in one
+  array; equal to ``rhs`` lane by lane, bit for bit.
 
 Compiled kernels are cached twice: per process (by a hash of the source, which holds the trees
 and the inlined values) and on disk through numba's cache. The source file is written to
@@ -38,6 +43,7 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from roa_cli.errors import RoaError
+from roa_cli.expr import vmath
 from roa_cli.expr.compile import lower
 from roa_cli.expr.nodes import FUNCTIONS, Delayed, Node
 
@@ -88,16 +94,29 @@ def function_source(name: str, params: Sequence[str], outputs: Sequence[tuple[st
     element access that reads it (``"x[0]"``). Targets and accesses are built by the caller
     from integer indices, never from study text. ``values`` are inlined as literals.
     """
+    prog = lower([node for _, node in outputs], tuple(access), values, delayed=delayed)
+    body, _ = _body(prog, access, [t for t, _ in outputs], poly=False)
+    lines = [f"def {name}({', '.join(params)}):"] + ["    " + ln for ln in body]
+    if len(lines) == 1:
+        lines.append("    pass")
+    return "\n".join(lines) + "\n"
+
+
+def _body(prog, access: Mapping[str, str], targets: Sequence[str], *,
+          poly: bool) -> tuple[list[str], list[str]]:
+    """The assignments of a lowered program, and the temporaries that are arguments of sin
+    or cos. ``poly``: sin/cos as vmath's branch-free polynomials (a tile's lane loop), else
+    vmath's scalar functions; the other functions are ``math.*``."""
     variables = tuple(access)
-    prog = lower([node for _, node in outputs], variables, values, delayed=delayed)
     n_args, n_const = prog.n_args, len(prog.constants)
     text: dict[int, str] = {}
-    lines = [f"def {name}({', '.join(params)}):"]
+    lines: list[str] = []
+    trig_args: list[str] = []
     used = {r for _, refs in prog.steps for r in refs} | set(prog.outputs)
     for i, var in enumerate(variables):
         if i in used:
             text[i] = f"v{i}"
-            lines.append(f"    v{i} = {access[var]}")
+            lines.append(f"v{i} = {access[var]}")
     for j, c in enumerate(prog.constants):
         text[n_args + j] = literal(c)
     for s, (op, refs) in enumerate(prog.steps):
@@ -107,23 +126,78 @@ def function_source(name: str, params: Sequence[str], outputs: Sequence[tuple[st
             expr = f"-{ops[0]}"
         elif op in OPERATORS:
             expr = f"{ops[0]} {op} {ops[1]}"
+        elif op in vmath.FUNCTIONS:
+            expr = f"vmath.{vmath.FUNCTIONS[op][1 if poly else 0]}({ops[0]})"
+            trig_args.append(ops[0])
         elif op in MATH_FUNCTIONS:
             expr = f"math.{MATH_FUNCTIONS[op]}({', '.join(ops)})"
         else:
             expr = INLINE[op].format(a=ops[0], b=ops[1] if len(ops) > 1 else "")
         text[slot] = f"v{slot}"
-        lines.append(f"    v{slot} = {expr}")
-    for (target, _), slot in zip(outputs, prog.outputs):
-        lines.append(f"    {target} = {text[slot]}")
-    if len(lines) == 1:
-        lines.append("    pass")
-    return "\n".join(lines) + "\n"
+        lines.append(f"v{slot} = {expr}")
+    for target, slot in zip(targets, prog.outputs):
+        lines.append(f"{target} = {text[slot]}")
+    return lines, trig_args
 
 
 def rhs_source(system) -> str:
     """``def rhs(x, xd, out):`` for a :class:`roa_cli.system.System`."""
     outputs = [(f"out[{i}]", node) for i, node in enumerate(system.canonical_rhs)]
     return function_source("rhs", ("x", "xd", "out"), outputs, _access(system), system.values)
+
+
+#: lanes of a tile (rhs_tile's lane loop): long enough for LLVM's loop vectoriser to run its
+#: vector body and to amortise the call through a function pointer (bench/micro.py)
+TILE = 64
+
+
+def tile_layout(n: int, K: int, lanes: int | None = None) -> dict[str, int]:
+    """Offsets into rhs_tile's one work array: x (n, L) at "x", xd (K, n, L) at "xd", out
+    (n, L) at "out", a flag per lane at "big"; "size" is its length. Default: TILE lanes."""
+    L = int(TILE if lanes is None else lanes)
+    return {"x": 0, "xd": n * L, "out": (n + K * n) * L, "big": (2 * n + K * n) * L,
+            "size": (2 * n + K * n + 1) * L}
+
+
+def rhs_tile_source(system, lanes: int | None = None) -> str:
+    """``def rhs_tile(w):`` the rhs on ``lanes`` trajectories at once, all in one flat work
+    array w (:func:`tile_layout`: one array argument, because every array passed through a
+    function pointer costs some 10 ns). The lane loop has no call LLVM cannot vectorise (sin
+    and cos are vmath's polynomials); a lane whose sin/cos argument is not below vmath.SMALL
+    (or is nan) is then recomputed by the scalar form, so every lane's result is ``rhs``'s
+    bit for bit (tests/expr/test_codegen.py). Default: TILE lanes."""
+    L = int(TILE if lanes is None else lanes)
+    n, K = system.n, system.K
+    off = tile_layout(n, K, L)
+    access = {name: f"w[{i * L} + l]" for i, name in enumerate(system.states)}
+    for k, states in enumerate(system.delayed_states):
+        for i in states:
+            access[system.delayed_symbol(k, i)] = f"w[{off['xd'] + (k * n + i) * L} + l]"
+    outputs = [(f"w[{off['out'] + i * L} + l]", node)
+               for i, node in enumerate(system.canonical_rhs)]
+    prog = lower([node for _, node in outputs], tuple(access), system.values)
+    targets = [t for t, _ in outputs]
+    fast, trig = _body(prog, access, targets, poly=True)
+    lines = ["def rhs_tile(w):"]
+    if trig:
+        lines.append("    nbig = 0")
+    lines.append(f"    for l in range({L}):")
+    lines += ["        " + ln for ln in fast]
+    if trig:
+        # the lane loop only flags large arguments; the scalar pass runs when one is flagged
+        # (a pass over every lane costs as much as the vector loop, measured)
+        small = literal(vmath.SMALL)
+        flag = " + ".join(f"(0.0 if math.fabs({a}) < {small} else 1.0)" for a in trig)
+        count = " + ".join(f"(0 if math.fabs({a}) < {small} else 1)" for a in trig)
+        lines.append(f"        w[{off['big']} + l] = {flag}")
+        lines.append(f"        nbig = nbig + {count}")   # an integer sum: it vectorises
+        slow, _ = _body(prog, access, targets, poly=False)
+        lines += ["    if nbig != 0:", f"        for l in range({L}):",
+                  f"            if w[{off['big']} + l] != 0.0:"]
+        lines += ["                " + ln for ln in slow]
+    elif len(lines) == 2:
+        lines.append("        pass")
+    return "\n".join(lines) + "\n"
 
 
 def jac_source(system) -> str:
@@ -149,8 +223,11 @@ _ALLOWED_NODES = (ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Assig
                   ast.Load, ast.Store, ast.Subscript, ast.Tuple, ast.Constant, ast.BinOp,
                   ast.UnaryOp, ast.USub, ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow,
                   ast.Call, ast.Attribute, ast.IfExp, ast.Compare, ast.Gt, ast.Lt, ast.GtE,
-                  ast.LtE, ast.Eq, ast.NotEq, ast.BoolOp, ast.Or, ast.Pass)
+                  ast.LtE, ast.Eq, ast.NotEq, ast.BoolOp, ast.Or, ast.Pass, ast.For, ast.If)
 _MATH_NAMES = set(MATH_FUNCTIONS.values()) | {"inf", "nan"}
+_VMATH_NAMES = {name for pair in vmath.FUNCTIONS.values() for name in pair}
+#: the one loop variable of a tile function
+_LANE = "l"
 
 
 def audit(source: str, params: Sequence[str]) -> None:
@@ -161,6 +238,7 @@ def audit(source: str, params: Sequence[str]) -> None:
     fn = tree.body[0]
     if fn.decorator_list or [a.arg for a in fn.args.args] != list(params):
         raise CodegenError("generated function has an unexpected signature")
+    lane_loops = {id(node.iter) for node in ast.walk(tree) if isinstance(node, ast.For)}
     for node in ast.walk(tree):
         if not isinstance(node, _ALLOWED_NODES):
             raise CodegenError(f"generated source holds a {type(node).__name__}")
@@ -168,13 +246,26 @@ def audit(source: str, params: Sequence[str]) -> None:
                                                or not isinstance(node.value, (int, float))):
             raise CodegenError("generated source holds a non-numeric literal")
         if isinstance(node, ast.Attribute):
-            if not (isinstance(node.value, ast.Name) and node.value.id == "math"
-                    and node.attr in _MATH_NAMES):
+            ok = isinstance(node.value, ast.Name) and (
+                (node.value.id == "math" and node.attr in _MATH_NAMES)
+                or (node.value.id == "vmath" and node.attr in _VMATH_NAMES))
+            if not ok:
                 raise CodegenError(f"generated source reads attribute {node.attr!r}")
-        if isinstance(node, ast.Call) and not isinstance(node.func, ast.Attribute):
-            raise CodegenError("generated source calls something other than math.*")
+        if isinstance(node, ast.For):
+            it = node.iter
+            ok = (isinstance(node.target, ast.Name) and node.target.id == _LANE
+                  and not node.orelse and isinstance(it, ast.Call)
+                  and isinstance(it.func, ast.Name) and it.func.id == "range"
+                  and not it.keywords and len(it.args) == 1
+                  and isinstance(it.args[0], ast.Constant) and type(it.args[0].value) is int
+                  and 0 < it.args[0].value <= 64)
+            if not ok:
+                raise CodegenError("generated source holds a loop other than over lanes")
+        if isinstance(node, ast.Call):
+            if not (isinstance(node.func, ast.Attribute) or id(node) in lane_loops):
+                raise CodegenError("generated source calls something other than math.*")
         if isinstance(node, ast.Name):
-            ok = (node.id in params or node.id == "math"
+            ok = (node.id in params or node.id in ("math", "vmath", "range", _LANE, "nbig")
                   or (node.id.startswith("v") and node.id[1:].isdigit()))
             if not ok:
                 raise CodegenError(f"generated source uses the name {node.id!r}")
@@ -216,7 +307,7 @@ def _source_file(source: str, name: str, digest: str) -> str | None:
 
 #: part of every cache key: bump when the generated code's conventions change, so that
 #: kernels cached on disk by an older roa are never loaded
-CODEGEN_VERSION = 2
+CODEGEN_VERSION = 3
 
 _COMPILED: dict[tuple[str, bool], Callable] = {}
 
@@ -225,7 +316,8 @@ def compile_source(source: str, name: str, params: Sequence[str], *,
                    disk_cache: bool = True) -> Callable:
     """The numba dispatcher of a generated function (per-process and, unless ``disk_cache``
     is false or :func:`cache_dir` is None, disk cached)."""
-    digest = hashlib.sha256(f"roa codegen {CODEGEN_VERSION}\n{source}".encode()).hexdigest()
+    digest = hashlib.sha256(f"roa codegen {CODEGEN_VERSION} vmath {vmath.source_digest()}\n"
+                            f"{source}".encode()).hexdigest()
     hit = _COMPILED.get((digest, disk_cache))
     if hit is not None:
         return hit
@@ -238,7 +330,7 @@ def compile_source(source: str, name: str, params: Sequence[str], *,
     # when it loads the kernel from its disk cache in a later process
     modname = f"roa_cli._generated.{name}_{digest[:24]}"
     module = types.ModuleType(modname)
-    module.__dict__.update({"math": math, "__builtins__": {}})
+    module.__dict__.update({"math": math, "vmath": vmath, "range": range, "__builtins__": {}})
     if filename:
         module.__file__ = filename
     exec(code, module.__dict__)  # the audited generated source: one function definition

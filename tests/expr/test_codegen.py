@@ -71,13 +71,13 @@ def random_inputs(rng, n, K, count):
     return x, xd
 
 
-def agree(got, want):
-    """Equal to 1e-14 relative, with nan where nan and the same infinities."""
+def agree(got, want, atol=1e-300):
+    """Equal to 1e-14 relative (or ``atol``), with nan where nan and the same infinities."""
     got, want = np.asarray(got), np.asarray(want)
     assert np.array_equal(np.isnan(got), np.isnan(want))
     finite = np.isfinite(want)
     assert np.array_equal(got[~finite & ~np.isnan(want)], want[~finite & ~np.isnan(want)])
-    np.testing.assert_allclose(got[finite], want[finite], rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(got[finite], want[finite], rtol=1e-14, atol=atol)
 
 
 def test_numba_rhs_agrees_with_numpy(all_system):
@@ -91,7 +91,9 @@ def test_numba_rhs_agrees_with_numpy(all_system):
     for b in range(x.shape[0]):
         rhs(x[b], np.ascontiguousarray(xd[:, b]), out)
         got[b] = out
-    agree(got, want)
+    # sin and cos are roa_cli.expr.vmath's (within 1 ulp of libm), numpy's are its own: one
+    # ulp of an O(1) term, which a sum that nearly cancels turns into 1e-14 relative
+    agree(got, want, atol=1e-14)
     # the hazards really occurred: some nan and some inf in the reference
     assert np.isnan(want).any() and np.isinf(want).any()
 
@@ -131,10 +133,11 @@ def test_swing_kernels_and_their_source():
     src = rhs_source(s)
     assert src.startswith("def rhs(x, xd, out):\n")
     assert "xd[0, 1]" in src and repr(math.asin(0.5)) in src
-    # study names never reach the source: only arguments, temporaries and math.*
+    # study names never reach the source: only arguments, temporaries, math.* and vmath.*
     names = {n.id for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Name)}
-    assert names - {"x", "xd", "out", "math"} == {f"v{i}" for i in (0, 1, 2, 8, 9, 10, 11,
-                                                                    12, 13, 14)}
+    assert names - {"x", "xd", "out", "math", "vmath"} == {
+        f"v{i}" for i in (0, 1, 2, 8, 9, 10, 11, 12, 13, 14)}
+    assert "vmath.sin(v12)" in src
     for name in ("ye", "tau", "x1", "x2", "asin", "w -"):
         assert name not in src
     jsrc = jac_source(s)
@@ -275,3 +278,52 @@ def test_compile_time_is_reported(all_system, monkeypatch, tmp_path):
     seconds = codegen.warm(kernel, np.zeros(4), np.zeros((2, 4)), np.zeros(4))
     assert 0.0 < seconds < 60.0
     assert os.path.exists(tmp_path / "numba")
+
+
+@pytest.mark.parametrize("source", [
+    "def f(x, out):\n    for l in range(x):\n        out[l] = 1.0\n",
+    "def f(x, out):\n    for l in range(1000):\n        out[l] = 1.0\n",
+    "def f(x, out):\n    for v1 in range(8):\n        out[0] = 1.0\n",
+    "def f(x, out):\n    for l in range(8):\n        out[l] = 1.0\n    else:\n        pass\n",
+    "def f(x, out):\n    out[0] = range(3)\n",
+    "def f(x, out):\n    out[0] = vmath.source_digest()\n",
+    "def f(x, out):\n    for l in range(8):\n        for l in range(2.0):\n            pass\n",
+])
+def test_audit_refuses_other_loops_and_calls(source):
+    with pytest.raises(CodegenError):
+        audit(source, ("x", "out"))
+
+
+def _tile_inputs(s, rng, lanes):
+    x, xd = random_inputs(rng, s.n, s.K, lanes)
+    x[3, 0] = 3.0e6            # sin/cos arguments beyond vmath.SMALL: the scalar pass
+    x[5, 1] = -1e9
+    x[6, 0] = np.nan
+    x[8, 2] = np.inf
+    return x, xd
+
+
+def test_rhs_tile_equals_rhs_bit_for_bit(all_system):
+    s = all_system
+    L = codegen.TILE
+    off = codegen.tile_layout(s.n, s.K)
+    audit(codegen.rhs_tile_source(s), ("w",))
+    tile, rhs = s.numba_rhs_tile(), s.numba_rhs()
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        x, xd = _tile_inputs(s, rng, L)
+        w = np.zeros(off["size"])
+        w[:s.n * L] = x.T.ravel()
+        w[off["xd"]:off["out"]] = xd.transpose(0, 2, 1).ravel()   # (K, n, L)
+        tile(w)
+        got = w[off["out"]:off["out"] + s.n * L].reshape(s.n, L).T
+        out = np.empty(s.n)
+        for b in range(L):
+            rhs(x[b], np.ascontiguousarray(xd[:, b]), out)
+            np.testing.assert_array_equal(got[b], out)
+
+
+def test_rhs_tile_without_trigonometry_has_one_loop():
+    spec = make_spec(("x",), {"tau": 1.0}, ["-x(t - tau) + x**3"])
+    src = codegen.rhs_tile_source(compile_system(spec))
+    assert src.count("for l in range") == 1 and "vmath" not in src
