@@ -122,19 +122,22 @@ def roa_run(backend, method, threads, rtol=C.RTOL, atol=C.ATOL, x0=None, t_end=C
     warm = time.perf_counter() - t0
     sink = Recorder(x0.shape[0], C.ERROR_IDS, int(round(C.T_ERR / C.DT)))
     kernel_time = [0.0]
-    if backend == "numba":   # time spent inside the kernel calls
-        orig = kernel.prepare_kernel
+    if backend == "numba":   # time spent inside the kernel calls (row and lock-step kernels)
+        from roa_cli.dde import lockstep
 
-        def timed_prepare(spec, args):
-            f = orig(spec, args)
+        def timed(orig):
+            def timed_prepare(*p):
+                f = orig(*p)
 
-            def call(*a):
-                t = time.perf_counter()
-                out = f(*a)
-                kernel_time[0] += time.perf_counter() - t
-                return out
-            return call
-        kernel.prepare_kernel = timed_prepare
+                def call(*a):
+                    t = time.perf_counter()
+                    out = f(*a)
+                    kernel_time[0] += time.perf_counter() - t
+                    return out
+                return call
+            return timed_prepare
+        kernel.prepare_kernel = timed(kernel.prepare_kernel)
+        lockstep.prepare_tiles = timed(lockstep.prepare_tiles)
     w0, c0 = time.perf_counter(), time.process_time()
     integrate(system, constant_table(x0, C.TAU), opt, norm, sink=sink, backend=backend)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0

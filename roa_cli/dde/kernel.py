@@ -30,8 +30,10 @@ strings as the numpy path.
 
 Numerical differences to the numpy backend: the step factor err^(-1/(q+1)) is libm's ``pow``
 here and numpy's SIMD power there (on AVX-512 machines the two differ in the last bit for a few
-per cent of arguments, measured), and the right-hand side's ``math`` functions may differ from
-numpy's likewise; fixed-step rk4 has no controller and agrees bit for bit on the swing system.
+per cent of arguments, measured), and the right-hand side's ``math`` functions (and
+roa_cli.expr.vmath's sin and cos) may differ from numpy's likewise; fixed-step rk4 has no
+controller and agrees bit for bit with a right-hand side whose functions agree (the
+lock-step kernel for fixed steps, roa_cli.dde.lockstep, agrees with this one bit for bit).
 So states agree to a few ulps per step, amplified only where the dynamics amplify them (near a
 basin boundary a verdict can flip: tests/dde/test_kernel.py, docs/benchmarks.md).
 
@@ -669,8 +671,8 @@ class NumbaAdvance:
     #: the kernel takes per-row breakpoints (B, Q), see solve.row_breakpoints
     row_breakpoints = True
 
-    def make_history(self, rows: int, n: int, degree: int,
-                     records: int | None = None) -> "KernelHistory":
+    def make_history(self, rows: int, n: int, degree: int, records: int | None = None,
+                     **_batch) -> "KernelHistory":
         """The step records the kernel writes (indexed by trajectory, see KernelHistory).
         ``records``: how many records a row needs to cover tau_max, where known (fixed step):
         the buffer is sized once for it (the kernel compacts at full and pauses above 3/4),
@@ -685,25 +687,8 @@ class NumbaAdvance:
         R = b.t.shape[0]
         if R == 0:
             return
-        for name, dtype in (("ids", np.int64), ("t", np.float64), ("h", np.float64),
-                            ("y", np.float64), ("k1", np.float64), ("fresh", np.bool_),
-                            ("bp", np.int64), ("next_k", np.int64), ("status", np.int8),
-                            ("t_stop", np.float64), ("steps", np.int64),
-                            ("rejected", np.int64)):
-            arr = getattr(b, name)
-            if arr.dtype != dtype or not arr.flags.c_contiguous:
-                setattr(b, name, _c(arr, dtype))
-        for name in ("t0", "h", "coef"):
-            arr = getattr(hist, name)
-            if not arr.flags.c_contiguous:
-                setattr(hist, name, _c(arr, np.float64))
-        hist.count = _c(hist.count, np.int64)
-        if not buf.flags.c_contiguous or buf.dtype != np.float64:
-            raise ValueError("the sample buffer must be a C-contiguous float64 array")
-        fpar = np.array([ctrl.rtol, ctrl.atol, ctrl.safety, ctrl.min_factor, ctrl.max_factor,
-                         -1.0 / (ctrl.q + 1), cap, tau_max, t_chunk, dt, options.h_fixed])
-        ipar = np.array([k0, options.max_steps, BLOCKS_PER_THREAD * self.threads],
-                        dtype=np.int64)
+        self._contiguous(b, hist, buf)
+        fpar, ipar = self._parameters(ctrl, cap, tau_max, t_chunk, dt, options, k0)
         why = np.zeros(R, dtype=np.int64)
         wval = np.zeros((R, 3))
         delays_a = np.array(delays, dtype=np.float64)
@@ -725,6 +710,38 @@ class NumbaAdvance:
             if paused == 0:
                 break
             grow_history(hist)
+        self._reasons(why, wval, div, options, b, reasons)
+
+    @staticmethod
+    def _contiguous(b, hist, buf) -> None:
+        """Give the kernel arrays of exactly its compiled types (C-contiguous, fixed dtypes)."""
+        for name, dtype in (("ids", np.int64), ("t", np.float64), ("h", np.float64),
+                            ("y", np.float64), ("k1", np.float64), ("fresh", np.bool_),
+                            ("bp", np.int64), ("next_k", np.int64), ("status", np.int8),
+                            ("t_stop", np.float64), ("steps", np.int64),
+                            ("rejected", np.int64)):
+            arr = getattr(b, name)
+            if arr.dtype != dtype or not arr.flags.c_contiguous:
+                setattr(b, name, _c(arr, dtype))
+        for name in ("t0", "h", "coef"):
+            arr = getattr(hist, name)
+            if not arr.flags.c_contiguous:
+                setattr(hist, name, _c(arr, np.float64))
+        hist.count = _c(hist.count, np.int64)
+        if not buf.flags.c_contiguous or buf.dtype != np.float64:
+            raise ValueError("the sample buffer must be a C-contiguous float64 array")
+
+    def _parameters(self, ctrl, cap, tau_max, t_chunk, dt, options, k0):
+        """The kernel's float and integer parameters (FPAR, IPAR)."""
+        fpar = np.array([ctrl.rtol, ctrl.atol, ctrl.safety, ctrl.min_factor, ctrl.max_factor,
+                         -1.0 / (ctrl.q + 1), cap, tau_max, t_chunk, dt, options.h_fixed])
+        ipar = np.array([k0, options.max_steps, BLOCKS_PER_THREAD * self.threads],
+                        dtype=np.int64)
+        return fpar, ipar
+
+    @staticmethod
+    def _reasons(why, wval, div, options, b, reasons) -> None:
+        """The reason codes the kernel wrote, as the numpy path's strings."""
         for r in np.flatnonzero(why):
             code = why[r]
             if code == WHY_UNDERFLOW:

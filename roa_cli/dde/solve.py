@@ -231,7 +231,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
         collector = sink = Collector(n, dt)
     window = norm_window(norm, table, dt)
     rhs = system.rhs
-    advance = select_advance(backend, system, table, tab)
+    advance = select_advance(backend, system, table, tab, bps)
     if advance is not _advance and not getattr(advance, "row_breakpoints", False):
         if np.all(bps == bps[:1]):
             bps = bps[0]
@@ -254,8 +254,10 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     b.next_k = np.ones(B, dtype=np.int64)
     # the step records; a compiled backend may bring its own layout (see select_advance)
     if hasattr(advance, "make_history"):
-        records = None if tab.adaptive else int(math.ceil(tau_max / min(options.h_fixed, cap)))
-        hist = advance.make_history(B, n, tab.dense.shape[1], records=records)
+        h0 = min(options.h_fixed, cap)
+        records = None if tab.adaptive else int(math.ceil(tau_max / h0))
+        hist = advance.make_history(B, n, tab.dense.shape[1], records=records, bps=bps, h=h0,
+                                    tau_max=tau_max, cap=cap)
     else:
         hist = StepHistory(B, n, tab.dense.shape[1])
 
@@ -385,10 +387,12 @@ def _integrate_in_slices(system, table, options, norm, sink, ids, progress, back
 BACKENDS = ("numba", "numpy")
 
 
-def select_advance(backend: str | None, system, table: HistoryTable, tab):
+def select_advance(backend: str | None, system, table: HistoryTable, tab, bps=None):
     """The inner loop for a backend: ``_advance`` (numpy, the reference) or the numba kernel
-    (roa_cli.dde.kernel, same call signature). None: numba when it is importable and the system
-    has ``numba_rhs``, else numpy (logged)."""
+    (roa_cli.dde.kernel, same call signature; for fixed-step methods its lock-step form,
+    roa_cli.dde.lockstep). None: numba when it is importable and the system has
+    ``numba_rhs``, else numpy (logged). ``bps``: the batch's breakpoints (row_breakpoints);
+    the lock-step kernel needs them shared by every row."""
     if backend is not None and backend not in BACKENDS:
         raise InputError(f"unknown backend '{backend}' (known: {', '.join(BACKENDS)})",
                          key="solver.backend")
@@ -404,6 +408,12 @@ def select_advance(backend: str | None, system, table: HistoryTable, tab):
             raise IntegrationError("the numba backend needs numba and a system with numba_rhs()")
         logging.getLogger(__name__).info("numba backend not available: using numpy")
         return _advance
+    if bps is not None and hasattr(system, "numba_rhs_tile"):
+        # fixed step: rows in lock step share every scalar decision (roa_cli.dde.lockstep)
+        from roa_cli.dde.lockstep import LockstepAdvance, lockstep_usable
+
+        if lockstep_usable(tab, bps):
+            return LockstepAdvance(system, table, tab)
     return NumbaAdvance(system, table, tab)
 
 

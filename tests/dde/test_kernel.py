@@ -219,7 +219,7 @@ def test_record_pruning_and_growth_do_not_change_results(monkeypatch):
     orig_grow = kernel.grow_history
     monkeypatch.setattr(kernel, "grow_history", lambda h: (grown.append(1), orig_grow(h)))
 
-    def sized(self, rows, n, degree, records=None):
+    def sized(self, rows, n, degree, records=None, **_batch):
         seen["records"] = records
         hist = seen["sized"] = orig(self, rows, n, degree, records=records)
         return hist
@@ -229,7 +229,7 @@ def test_record_pruning_and_growth_do_not_change_results(monkeypatch):
     assert seen["records"] == 400 and not grown
     assert seen["sized"].capacity == (4 * 402) // 3 + 8
 
-    def spy(self, rows, n, degree, records=None):
+    def spy(self, rows, n, degree, records=None, **_batch):
         hist = seen["hist"] = orig(self, rows, n, degree)   # no hint: 128 slots, then growth
         return hist
 
@@ -238,7 +238,7 @@ def test_record_pruning_and_growth_do_not_change_results(monkeypatch):
     assert grown and 400 <= seen["hist"].capacity <= 1024
     assert np.all(seen["hist"].count < seen["hist"].capacity)
 
-    def roomy(self, rows, n, degree, records=None):
+    def roomy(self, rows, n, degree, records=None, **_batch):
         hist = kernel.KernelHistory(rows, n, degree, stored=self.hidx.size, capacity=4096)
         seen["big"] = hist
         return hist
@@ -260,7 +260,7 @@ def test_only_the_delayed_states_are_recorded(monkeypatch):
     seen = []
     orig = kernel.NumbaAdvance.make_history
 
-    def spy(self, rows, n, degree, records=None):
+    def spy(self, rows, n, degree, records=None, **_batch):
         hist = orig(self, rows, n, degree, records=records)
         seen.append(hist)
         return hist
