@@ -142,6 +142,37 @@ def _compact(ht0, hh, hcoef, count, r, t_cut, hints):
 # one row, and all rows, for one tableau and one shape
 
 
+@_jit(inline="always")
+def table_weights(theta, sq, left):
+    """The initial table's interval and cubic Hermite weights at sq, as HistoryTable.evaluate:
+    (j, hs, w0, w1, w2, w3) with x(sq) = w0 v_j + w1 s_j + w2 v_j+1 + w3 s_j+1; sq is clamped
+    to theta[0]; at a repeated node (hs = 0) from the right the caller takes the node's value.
+    Shared by the row stepper and the lock-step kernel (inlined in both)."""
+    J = theta.shape[0]
+    if sq < theta[0]:
+        sq = theta[0]
+    lo = 0
+    hi = J
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if (theta[mid] < sq) if left else (theta[mid] <= sq):
+            lo = mid + 1
+        else:
+            hi = mid
+    j = lo - 1
+    if j < 0:
+        j = 0
+    if j > J - 2:
+        j = J - 2
+    th0 = theta[j]
+    hs = theta[j + 1] - th0
+    u = (sq - th0) / hs if hs > 0 else 0.0
+    u2 = u * u
+    u3 = u2 * u
+    return (j, hs, 2 * u3 - 3 * u2 + 1, (u3 - 2 * u2 + u) * hs, -2 * u3 + 3 * u2,
+            (u3 - u2) * hs)
+
+
 def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal: bool):
     """The Python source of the kernel for one tableau (c, A, b, e, dense), one state size n,
     K delays and the recorded states hidx: these are closure constants, so numba compiles
@@ -231,32 +262,8 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
                     sq = s_base - delays[k]
                     if (sq <= 0.0) if left else (sq < 0.0):
                         # the initial function, as HistoryTable.evaluate: one-sided
-                        # at a repeated
-                        # node (a jump), clamped to [-tau_max, 0]
-                        if sq < theta[0]:
-                            sq = theta[0]
-                        lo = 0
-                        hi = J
-                        while lo < hi:
-                            mid = (lo + hi) >> 1
-                            if (theta[mid] < sq) if left else (theta[mid] <= sq):
-                                lo = mid + 1
-                            else:
-                                hi = mid
-                        j = lo - 1
-                        if j < 0:
-                            j = 0
-                        if j > J - 2:
-                            j = J - 2
-                        th0 = theta[j]
-                        hs = theta[j + 1] - th0
-                        u = (sq - th0) / hs if hs > 0 else 0.0
-                        u2 = u * u
-                        u3 = u2 * u
-                        w0 = 2 * u3 - 3 * u2 + 1
-                        w1 = (u3 - 2 * u2 + u) * hs
-                        w2 = -2 * u3 + 3 * u2
-                        w3 = (u3 - u2) * hs
+                        # at a repeated node (a jump), clamped to [-tau_max, 0]
+                        j, hs, w0, w1, w2, w3 = table_weights(theta, sq, left)
                         if (not left) and end_jump and hs == 0:
                             for ci_ in range(nh):
                                 m = hidx[ci_]

@@ -36,13 +36,33 @@ import numpy as np
 from roa_cli.dde.kernel import (F_CAP, F_DT, F_HFIX, F_TAUMAX, F_TCHUNK, I_K0, I_MAXSTEPS,
                                 WHY_DIVERGED, WHY_STEP_LIMIT, HAVE_NUMBA, NumbaAdvance, _c,
                                 _compiled, _FunctionPointer, _log_compile, entry_point,
-                                kernel_spec, numba)
+                                kernel_spec, numba, table_weights)
 from roa_cli.errors import IntegrationError
 
 try:
     from numba import types as _nbt
+
+    _inline = numba.njit(inline="always", cache=True, error_model="numpy")
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     _nbt = None
+
+    def _inline(f):
+        return f
+
+
+@_inline
+def _store_lane(T, H, Y, K1, FRESH, BP, NEXTK, STEPS, r, l, t, hr, y, Ks, fresh, bp, nextk,
+                steps):
+    """Lane l's state goes back to row r of the batch arrays (the row stepper's save)."""
+    T[r] = t
+    H[r] = hr
+    for m in range(Y.shape[1]):
+        Y[r, m] = y[m, l]
+        K1[r, m] = Ks[0, m, l]
+    FRESH[r] = fresh
+    BP[r] = bp
+    NEXTK[r] = nextk
+    STEPS[r] = steps
 
 
 def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
@@ -59,7 +79,10 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
     K = int(K)
     L = int(L)
     fsal = bool(fsal)
-    QC = (nd + 1) * nh * L            # one record of a tile: coefficients x lanes
+    # per stage, the first nonzero coefficient of A's row (-1: none): the stage value starts
+    # as y + h a K_j in one pass instead of a copy and an update
+    first = np.array([next((j for j in range(i) if A[i, j] != 0.0), -1) for i in range(s)],
+                     dtype=np.int64)
     OXD = n * L                       # codegen.tile_layout
     OOUT = (n + K * n) * L
     WSIZE = (2 * n + K * n + 1) * L
@@ -123,10 +146,17 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                 h = bp_next - t
             base = cnt - M if cnt > M else 0      # the oldest record still in the ring
             for i in range(0 if not fresh else 1, s):
-                for m in range(n):
-                    for l in range(L):
-                        w[m * L + l] = y[m, l]
-                for j in range(i):
+                j0 = first[i]
+                if j0 < 0:
+                    for m in range(n):
+                        for l in range(L):
+                            w[m * L + l] = y[m, l]
+                else:
+                    ha = h * A[i, j0]
+                    for m in range(n):
+                        for l in range(L):
+                            w[m * L + l] = y[m, l] + ha * Ks[j0, m, l]
+                for j in range(j0 + 1, i):
                     a = A[i, j]
                     if a != 0.0:
                         ha = h * a
@@ -144,30 +174,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                     last_left[k] = left
                     if (sq <= 0.0) if left else (sq < 0.0):
                         # the initial function, as the row stepper (HistoryTable.evaluate)
-                        if sq < theta[0]:
-                            sq = theta[0]
-                        lo = 0
-                        hi = J
-                        while lo < hi:
-                            mid = (lo + hi) >> 1
-                            if (theta[mid] < sq) if left else (theta[mid] <= sq):
-                                lo = mid + 1
-                            else:
-                                hi = mid
-                        j = lo - 1
-                        if j < 0:
-                            j = 0
-                        if j > J - 2:
-                            j = J - 2
-                        th0 = theta[j]
-                        hs = theta[j + 1] - th0
-                        u = (sq - th0) / hs if hs > 0 else 0.0
-                        u2 = u * u
-                        u3 = u2 * u
-                        w0 = 2 * u3 - 3 * u2 + 1
-                        w1 = (u3 - 2 * u2 + u) * hs
-                        w2 = -2 * u3 + 3 * u2
-                        w3 = (u3 - u2) * hs
+                        j, hs, w0, w1, w2, w3 = table_weights(theta, sq, left)
                         jump = (not left) and end_jump and hs == 0
                         for ci_ in range(nh):
                             m = hidx[ci_]
@@ -223,28 +230,25 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                 for m in range(n):
                     for l in range(L):
                         Ks[i, m, l] = w[OOUT + m * L + l]
+            # the new state and (fixed step: always accepted) the step polynomial, in one
+            # pass over the lanes per state
             for m in range(n):
                 for l in range(L):
                     v = y[m, l]
+                    coef[0, m, l] = v
                     for i in range(s):
                         if bw[i] != 0.0:
                             v += (h * bw[i]) * Ks[i, m, l]
                     y1[m, l] = v
-            # accepted (fixed step): the step polynomial becomes the tile's next record
-            t0 = t
-            t1 = bp_next if land else t0 + h
-            for m in range(n):
-                for l in range(L):
-                    coef[0, m, l] = y[m, l]
-            for j in range(nd):
-                for m in range(n):
-                    for l in range(L):
+                    for j in range(nd):
                         a = 0.0
                         for i in range(s):
                             wgt = dense[i, j]
                             if wgt != 0.0:
                                 a += wgt * Ks[i, m, l]
                         coef[j + 1, m, l] = h * a
+            t0 = t
+            t1 = bp_next if land else t0 + h
             slot = cnt & MASK
             rt0[tile, slot] = t0
             rh[tile, slot] = h
@@ -256,9 +260,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                         rec[tile, slot, o + l] = coef[j, m, l]
             cnt += 1
             t = t1
-            for m in range(n):
-                for l in range(L):
-                    y[m, l] = y1[m, l]
+            y, y1 = y1, y
             hr = h_fixed
             if land:
                 bp += 1
@@ -293,7 +295,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                 steps[l] += 1
                 f = np.int64(steps[l] >= max_steps)
                 for m in range(n):
-                    v = abs(y1[m, l])
+                    v = abs(y[m, l])
                     f |= np.int64(not (v < math.inf)) | np.int64(v > div[m])
                 flagged |= f & np.int64(alive[l])
             if flagged == 0:
@@ -306,7 +308,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                 worst = 0
                 wval = -1.0
                 for m in range(n):
-                    v = abs(y1[m, l])
+                    v = abs(y[m, l])
                     if not math.isfinite(v) or v > div[m]:
                         bad = True
                     z = v / div[m] if math.isfinite(v) else np.inf
@@ -319,7 +321,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                     TSTOP[r] = t1
                     WHY[r] = WHY_DIVERGED
                     WVAL[r, 0] = worst
-                    WVAL[r, 1] = abs(y1[worst, l])
+                    WVAL[r, 1] = abs(y[worst, l])
                     WVAL[r, 2] = t1
                 if steps[l] >= max_steps:
                     status = 2
@@ -330,28 +332,13 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                     STATUS[r] = status
                     alive[l] = False
                     n_alive -= 1
-                    T[r] = t
-                    H[r] = hr
-                    for m in range(n):
-                        Y[r, m] = y[m, l]
-                        K1[r, m] = Ks[0, m, l]
-                    FRESH[r] = fresh
-                    BP[r] = bp
-                    NEXTK[r] = nextk
-                    STEPS[r] = steps[l]
+                    _store_lane(T, H, Y, K1, FRESH, BP, NEXTK, STEPS, r, l, t, hr, y, Ks,
+                                fresh, bp, nextk, steps[l])
         rcount[tile] = cnt
         for l in range(L):
             if alive[l]:
-                r = lane_row[tile, l]
-                T[r] = t
-                H[r] = hr
-                for m in range(n):
-                    Y[r, m] = y[m, l]
-                    K1[r, m] = Ks[0, m, l]
-                FRESH[r] = fresh
-                BP[r] = bp
-                NEXTK[r] = nextk
-                STEPS[r] = steps[l]
+                _store_lane(T, H, Y, K1, FRESH, BP, NEXTK, STEPS, lane_row[tile, l], l, t, hr,
+                            y, Ks, fresh, bp, nextk, steps[l])
         return 0
 
     return advance_tile

@@ -307,7 +307,11 @@ def _source_file(source: str, name: str, digest: str) -> str | None:
 
 #: part of every cache key: bump when the generated code's conventions change, so that
 #: kernels cached on disk by an older roa are never loaded
-CODEGEN_VERSION = 3
+CODEGEN_VERSION = 4
+
+#: LLVM fast-math flags of every generated kernel: only contraction into fused multiply-adds
+#: (no reassociation, no assumptions about nan or inf: their semantics stay IEEE's)
+FASTMATH = {"contract"}
 
 _COMPILED: dict[tuple[str, bool], Callable] = {}
 
@@ -336,7 +340,11 @@ def compile_source(source: str, name: str, params: Sequence[str], *,
     exec(code, module.__dict__)  # the audited generated source: one function definition
     sys.modules[modname] = module
     func = module.__dict__[name]
-    dispatcher = numba.njit(cache=filename is not None, error_model="numpy")(func)
+    # contract: a * b + c may become one fused multiply-add (one rounding instead of two):
+    # vmath's sin is 4.4 ns instead of 6.2 here, as accurate (tests/expr/test_vmath.py);
+    # the scalar and the tile forms of a kernel are contracted alike (tested bit for bit)
+    dispatcher = numba.njit(cache=filename is not None, error_model="numpy",
+                            fastmath=FASTMATH)(func)
     _COMPILED[(digest, disk_cache)] = dispatcher
     return dispatcher
 

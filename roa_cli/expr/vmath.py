@@ -94,12 +94,16 @@ def _kcos(x, y):
 
 
 @_inline
+def _octant(x):
+    """(fn mod 4, sin(y), cos(y)) for x = fn pi/2 + y: both kernels, for a select."""
+    fn, y0, y1 = _reduce(x)
+    return np.int64(fn) & 3, _ksin(y0, y1), _kcos(y0, y1)
+
+
+@_inline
 def sin_poly(x):
     """sin(x) for |x| < SMALL, branch-free (vectorisable)."""
-    fn, y0, y1 = _reduce(x)
-    s = _ksin(y0, y1)
-    c = _kcos(y0, y1)
-    k = np.int64(fn) & 3
+    k, s, c = _octant(x)
     v = s if (k & 1) == 0 else c
     return v if k < 2 else -v
 
@@ -107,10 +111,7 @@ def sin_poly(x):
 @_inline
 def cos_poly(x):
     """cos(x) for |x| < SMALL, branch-free (vectorisable)."""
-    fn, y0, y1 = _reduce(x)
-    s = _ksin(y0, y1)
-    c = _kcos(y0, y1)
-    k = np.int64(fn) & 3
+    k, s, c = _octant(x)
     v = c if (k & 1) == 0 else s
     return -v if ((k + 1) & 2) != 0 else v
 

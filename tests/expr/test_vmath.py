@@ -7,11 +7,18 @@ import pytest
 
 numba = pytest.importorskip("numba")
 
-from roa_cli.expr import vmath  # noqa: E402
+from roa_cli.expr import codegen, vmath  # noqa: E402
 
 
-@numba.njit
-def _apply(which, x):
+def _applier(fastmath):
+    @numba.njit(fastmath=fastmath)
+    def apply(which, x):
+        return _body(which, x)
+    return apply
+
+
+@numba.njit(inline="always")
+def _body(which, x):
     out = np.empty_like(x)
     for i in range(x.size):
         v = x[i]
@@ -24,6 +31,15 @@ def _apply(which, x):
         else:
             out[i] = vmath.cos_poly(v)
     return out
+
+
+#: as the generated kernels compile them (codegen.FASTMATH: fused multiply-adds) and without
+APPLIERS = {"contract": _applier(codegen.FASTMATH), "plain": _applier(False)}
+
+
+@pytest.fixture(params=sorted(APPLIERS))
+def _apply(request):
+    return APPLIERS[request.param]
 
 
 def _ulps(got, want):
@@ -44,7 +60,7 @@ def _arguments():
 
 @pytest.mark.parametrize("which, ref", [(0, math.sin), (1, math.cos), (2, math.sin),
                                         (3, math.cos)])
-def test_within_one_ulp_of_libm(which, ref):
+def test_within_one_ulp_of_libm(_apply, which, ref):
     x = _arguments()
     got = _apply(which, x)
     want = np.array([ref(v) for v in x])
@@ -55,7 +71,7 @@ def test_within_one_ulp_of_libm(which, ref):
     assert _apply(which, np.array([0.0]))[0] == ref(0.0)
 
 
-def test_large_and_non_finite_arguments_go_to_libm():
+def test_large_and_non_finite_arguments_go_to_libm(_apply):
     x = np.array([vmath.SMALL, -3.5e6, 1e22, 1e300, np.inf, -np.inf, np.nan])
     for which, ref in ((0, math.sin), (1, math.cos)):
         got = _apply(which, x)
@@ -64,7 +80,7 @@ def test_large_and_non_finite_arguments_go_to_libm():
             assert (math.isnan(g) and math.isnan(w)) or g == w
 
 
-def test_identities_hold_to_rounding():
+def test_identities_hold_to_rounding(_apply):
     x = np.linspace(-50, 50, 100_001)
     s = _apply(0, x)
     c = _apply(1, x)
