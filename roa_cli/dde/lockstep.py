@@ -83,6 +83,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
     # as y + h a K_j in one pass instead of a copy and an update
     first = np.array([next((j for j in range(i) if A[i, j] != 0.0), -1) for i in range(s)],
                      dtype=np.int64)
+    PRE_J = 1024                      # initial tables up to this many nodes are pre-gathered
     OXD = n * L                       # codegen.tile_layout
     OOUT = (n + K * n) * L
     WSIZE = (2 * n + K * n + 1) * L
@@ -136,6 +137,19 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
         bp = BP[r0]
         nextk = NEXTK[r0]
         cnt = rcount[tile]
+        # while stages can reach into the initial functions, their table values and slopes
+        # for the tile's lanes, lanes innermost (contiguous loads instead of a gather per
+        # lane and stage; the same numbers)
+        pre = t - fpar[F_TAUMAX] < h_fixed + cap and J <= PRE_J
+        tab_v = np.empty((J if pre else 1, nh, L))
+        tab_s = np.empty((J if pre else 1, nh, L))
+        if pre:
+            for jj in range(J):
+                for ci_ in range(nh):
+                    m = hidx[ci_]
+                    for l in range(L):
+                        tab_v[jj, ci_, l] = tv[rows[l], jj, m]
+                        tab_s[jj, ci_, l] = ts[rows[l], jj, m]
         while n_alive > 0 and t < t_chunk:
             h = hr if hr < cap else cap
             while bp < P and bps[0, bp] <= t + 1e-12 * (1.0 if t < 1.0 else t):
@@ -179,9 +193,17 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                         for ci_ in range(nh):
                             m = hidx[ci_]
                             o = OXD + (k * n + m) * L
-                            if jump:
+                            if jump and pre:
+                                for l in range(L):
+                                    w[o + l] = tab_v[J - 1, ci_, l]
+                            elif jump:
                                 for l in range(L):
                                     w[o + l] = tv[rows[l], J - 1, m]
+                            elif pre:
+                                for l in range(L):
+                                    w[o + l] = (w0 * tab_v[j, ci_, l] + w1 * tab_s[j, ci_, l]
+                                                + w2 * tab_v[j + 1, ci_, l]
+                                                + w3 * tab_s[j + 1, ci_, l])
                             else:
                                 for l in range(L):
                                     q = rows[l]
@@ -488,7 +510,7 @@ class TileHistory:
         occupied = self.lane_row >= 0
         self.lane_row = np.where(occupied, new_pos[np.maximum(self.lane_row, 0)], -1)
         live = int(np.count_nonzero(self.lane_row >= 0))
-        if self.tiles > 1 and 2 * live < self.lane_row.size:
+        if self.tiles > 1 and 0 < 2 * live < self.lane_row.size:   # (none left: the end)
             self._repack()
 
     def _repack(self) -> None:
