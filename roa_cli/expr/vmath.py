@@ -1,11 +1,11 @@
 """sin and cos for the compiled kernels that LLVM can vectorise (and that are faster scalar).
 
 libm's ``sin`` is a call LLVM cannot vectorise; on this project's 2-core machine it costs
-29 ns, so the swing equation's four sines per RK4 step alone would hold a lock-step kernel
-below 1e7 trajectory-steps per second (bench/micro.py, issue 8). These are the classic
-fdlibm algorithms (Sun Microsystems' freely distributable libm, as in FreeBSD's msun:
-``__ieee754_rem_pio2``'s medium-size case, ``__kernel_sin`` and ``__kernel_cos``), written
-branch-free:
+29 to 34 ns (``python bench/micro.py sin``), so the swing equation's four sines per RK4 step
+alone would hold a lock-step kernel below 1e7 trajectory-steps per second (issue 8). These
+are the classic fdlibm algorithms (Sun Microsystems' freely distributable libm, as in
+FreeBSD's msun: ``__ieee754_rem_pio2``'s medium-size case, ``__kernel_sin`` and
+``__kernel_cos``), written branch-free:
 
 - the argument is reduced by ``fn = rint(x 2/pi)`` with pi/2 in three parts of 33 bits, so
   every product ``fn * part`` is exact while ``|fn| < 2^20``; the reduced argument is a
