@@ -3,6 +3,9 @@
     python bench/micro.py idle-kernel     # one kernel call with every row already done
     python bench/micro.py profile-eval    # collocation Profile values at 1e5 points
     python bench/micro.py sup-push        # the fused sup-norm push, ns per sample
+    python bench/micro.py sin             # libm's sin against vmath's, ns per call
+    python bench/micro.py rhs-tile        # the swing rhs on 64 lanes through a pointer
+    python bench/micro.py first-touch     # page faults of a fresh 64 MB array
 
 Each prints the fastest of 5 repetitions. On a shared machine compare numbers from one
 sitting only (alternate the versions being compared).
@@ -83,7 +86,91 @@ def sup_push() -> None:
     print(f"sup push {seconds / (B * 100) * 1e9:.1f} ns per sample")
 
 
-CASES = {"idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push}
+def sin() -> None:
+    """libm's sin (math.sin) against roa_cli.expr.vmath's sin_poly in a loop LLVM can
+    vectorise, compiled as the generated kernels are (codegen.FASTMATH) and without
+    contraction; ns per call over 10^4 arguments in [-4, 4]."""
+    import math
+
+    import numba
+
+    from roa_cli.expr import codegen, vmath
+
+    def loop_of(f, fastmath):
+        @numba.njit(fastmath=fastmath)
+        def loop(x, out):
+            for i in range(x.size):
+                out[i] = f(x[i])
+        return loop
+
+    @numba.njit(inline="always")
+    def libm(v):
+        return math.sin(v)
+
+    x = np.random.default_rng(0).uniform(-4, 4, 10_000)
+    out = np.empty_like(x)
+    for label, f, fm in (("math.sin", libm, False), ("vmath.sin_poly", vmath.sin_poly, False),
+                         ("vmath.sin_poly, contract", vmath.sin_poly, codegen.FASTMATH)):
+        loop = loop_of(f, fm)
+        loop(x, out)
+        seconds = best_of(lambda: loop(x, out), number=50)
+        print(f"{label}: {seconds / x.size * 1e9:.2f} ns per call")
+
+
+def rhs_tile() -> None:
+    """The swing system's generated rhs_tile (64 lanes, one flat work array) called through a
+    function pointer, as the lock-step kernel calls it: ns per lane."""
+    import numba
+    from numba import types
+
+    from roa_cli.dde.kernel import _FunctionPointer
+    from roa_cli.expr import codegen
+    from roa_cli.study.load import load_study
+    from roa_cli.system import compile_system
+
+    system = compile_system(load_study(str(HERE.parent / "studies" / "swing.yaml")).system)
+    sig = types.void(types.float64[::1])
+    ptr = _FunctionPointer(system.numba_rhs_tile(), sig)
+
+    layout = codegen.tile_layout(2, 1)
+    out = layout["out"]
+
+    @numba.njit(types.float64(types.FunctionType(sig), types.float64[::1], types.int64))
+    def calls(f, w, count):
+        acc = 0.0
+        for i in range(count):
+            w[0] = i * 1e-9
+            f(w)
+            acc += w[out]
+        return acc
+
+    w = np.random.default_rng(0).uniform(-0.5, 0.5, layout["size"])
+    calls(ptr, w, 10)
+    count = 100_000
+    seconds = best_of(lambda: calls(ptr, w, count))
+    print(f"rhs_tile: {seconds / count * 1e9:.0f} ns per call, "
+          f"{seconds / count / codegen.TILE * 1e9:.2f} ns per lane")
+
+
+def first_touch() -> None:
+    """Writing one value per page of a fresh 64 MB array (the lock-step records of a
+    4096-row batch), three times: the first is memory the process never had, the later ones
+    reuse what the first freed."""
+    for i in range(3):
+        t0 = time.perf_counter()
+        a = np.empty(8 * 1024 * 1024)
+        a[::512] = 1.0
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        a[::512] = 2.0
+        again = time.perf_counter() - t0
+        print(f"64 MB, allocation {i + 1}: first touch {first * 1e3:.1f} ms, "
+              f"second {again * 1e3:.2f} ms")
+        del a
+
+
+CASES = {"idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
+         "sin": sin, "rhs-tile": rhs_tile, "first-touch": first_touch}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(CASES)
