@@ -444,10 +444,16 @@ def ring_records(tau_max: float, h: float, bps: np.ndarray, cap: float) -> int:
 
 
 #: record buffers of finished TileHistory objects, for the next batch: a fresh 64 MB array
-#: costs some 150 ms of page faults in this project's sandbox (measured, bench W1 rk4
-#: throughput), a reused one nothing. Taken with pop and given back by a finalizer, so two
-#: integrations at once (threads) never share one.
+#: costs some 135 ms of page faults in this project's VM (``python bench/micro.py
+#: first-touch``), a reused one nothing. Taken with pop and given back by a finalizer, so two
+#: integrations at once (threads) never share one; at most SPARE_MAX are kept (memory).
 _SPARE: list[np.ndarray] = []
+SPARE_MAX = 2
+
+
+def _give_spare(flat: np.ndarray) -> None:
+    if len(_SPARE) < SPARE_MAX:
+        _SPARE.append(flat)
 
 
 def _record_buffer(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -494,8 +500,7 @@ class TileHistory:
         self.repacks = 0
 
     def _give_back(self, flat: np.ndarray) -> None:
-        if len(_SPARE) < 4:
-            weakref.finalize(self, _SPARE.append, flat)
+        weakref.finalize(self, _give_spare, flat)
 
     @property
     def tiles(self) -> int:

@@ -192,4 +192,7 @@ def test_spare_buffers_are_reused_not_shared():
     assert len(lockstep._SPARE) == 1
     c = TileHistory(rows=64, n=1, degree=3, stored=1, lanes=64, records=16)
     assert np.shares_memory(c.rec, flat) and not lockstep._SPARE
-    del b, c
+    more = [TileHistory(rows=64, n=1, degree=3, stored=1, lanes=64, records=16)
+            for _ in range(lockstep.SPARE_MAX + 2)]
+    del b, c, more
+    assert len(lockstep._SPARE) == lockstep.SPARE_MAX     # memory held is bounded
