@@ -720,8 +720,9 @@ class NumbaAdvance:
         self._reasons(why, wval, div, options, b, reasons)
 
     @staticmethod
-    def _contiguous(b, hist, buf) -> None:
-        """Give the kernel arrays of exactly its compiled types (C-contiguous, fixed dtypes)."""
+    def _contiguous_batch(b, buf) -> None:
+        """Give the kernel batch arrays of exactly its compiled types (C-contiguous, fixed
+        dtypes), and check the sample buffer."""
         for name, dtype in (("ids", np.int64), ("t", np.float64), ("h", np.float64),
                             ("y", np.float64), ("k1", np.float64), ("fresh", np.bool_),
                             ("bp", np.int64), ("next_k", np.int64), ("status", np.int8),
@@ -730,13 +731,18 @@ class NumbaAdvance:
             arr = getattr(b, name)
             if arr.dtype != dtype or not arr.flags.c_contiguous:
                 setattr(b, name, _c(arr, dtype))
+        if not buf.flags.c_contiguous or buf.dtype != np.float64:
+            raise ValueError("the sample buffer must be a C-contiguous float64 array")
+
+    @classmethod
+    def _contiguous(cls, b, hist, buf) -> None:
+        """The batch arrays, and the step records (KernelHistory), as the kernel takes them."""
+        cls._contiguous_batch(b, buf)
         for name in ("t0", "h", "coef"):
             arr = getattr(hist, name)
             if not arr.flags.c_contiguous:
                 setattr(hist, name, _c(arr, np.float64))
         hist.count = _c(hist.count, np.int64)
-        if not buf.flags.c_contiguous or buf.dtype != np.float64:
-            raise ValueError("the sample buffer must be a C-contiguous float64 array")
 
     def _parameters(self, ctrl, cap, tau_max, t_chunk, dt, options, k0):
         """The kernel's float and integer parameters (FPAR, IPAR)."""

@@ -564,7 +564,8 @@ class LockstepAdvance(NumbaAdvance):
                      bps=None, h: float | None = None, tau_max: float | None = None,
                      cap: float | None = None) -> TileHistory:
         """The tile records for ``rows`` rows; the ring covers tau_max at step h with the
-        batch's breakpoints ``bps`` (:func:`ring_records`)."""
+        batch's breakpoints ``bps`` (:func:`ring_records`; ``records``, the row kernel's
+        estimate, is not needed)."""
         M = ring_records(tau_max, h, bps, cap)
         return TileHistory(rows, n, degree, stored=self.hidx.size, lanes=self.lanes,
                            records=M)
@@ -599,18 +600,6 @@ class LockstepAdvance(NumbaAdvance):
             self._tiles(*args)
         self.calls += 1
         self._reasons(why, wval, div, options, b, reasons)
-
-    @staticmethod
-    def _contiguous_batch(b, buf) -> None:
-        for name, dtype in (("ids", np.int64), ("t", np.float64), ("h", np.float64),
-                            ("y", np.float64), ("k1", np.float64), ("fresh", np.bool_),
-                            ("bp", np.int64), ("next_k", np.int64), ("status", np.int8),
-                            ("t_stop", np.float64), ("steps", np.int64)):
-            arr = getattr(b, name)
-            if arr.dtype != dtype or not arr.flags.c_contiguous:
-                setattr(b, name, _c(arr, dtype))
-        if not buf.flags.c_contiguous or buf.dtype != np.float64:
-            raise ValueError("the sample buffer must be a C-contiguous float64 array")
 
 
 def lockstep_usable(tab, bps) -> bool:
