@@ -341,7 +341,8 @@ def compile_source(source: str, name: str, params: Sequence[str], *,
     sys.modules[modname] = module
     func = module.__dict__[name]
     # contract: a * b + c may become one fused multiply-add (one rounding instead of two):
-    # vmath's sin is 4.4 ns instead of 6.2 here, as accurate (tests/expr/test_vmath.py);
+    # vmath's sin 6.5 ns instead of 9.4 here (`python bench/micro.py sin`), as accurate
+    # (tests/expr/test_vmath.py tests both forms);
     # the scalar and the tile forms of a kernel are contracted alike (tested bit for bit)
     dispatcher = numba.njit(cache=filename is not None, error_model="numpy",
                             fastmath=FASTMATH)(func)
