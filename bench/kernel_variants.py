@@ -51,8 +51,8 @@ TILE_EDITS = {
     "nolookup": [("                for k in range(K):\n                    sq = s_base",
                   "                for k in range(0):\n                    sq = s_base")],
     "noout": [("for kk in range(nextk, k_hi + 1):", "for kk in range(nextk, nextk):")],
-    "noscatter": [("                            buf[r, col, m] = samp[m, l]",
-                   "                            pass")],
+    "noscatter": [("                        buf[r, col, m] = stage[col, m, l]",
+                   "                        pass")],
     "norec": [("                        rec[tile, slot, o + l] = coef[j, m, l]",
                "                        pass")],
 }

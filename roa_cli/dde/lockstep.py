@@ -108,7 +108,10 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
         Ks = np.zeros((s, n, L))
         coef = np.zeros((nd + 1, n, L))
         w = np.zeros(WSIZE)
-        samp = np.zeros((n, L))
+        # this call's output samples, lanes innermost (contiguous stores each step); copied
+        # into the rows of buf at the end, one row after the other (buf[r, col, m] written
+        # lane by lane each step would touch 64 rows' cache lines per step)
+        stage = np.empty((buf.shape[1], n, L))
         hints = np.full(K, -1, dtype=np.int64)
         last_sq = np.full(K, np.nan)            # the query whose values are in w's xd part
         last_left = np.zeros(K, dtype=np.bool_)
@@ -136,6 +139,8 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
         fresh = FRESH[r0]
         bp = BP[r0]
         nextk = NEXTK[r0]
+        col0 = nextk - k0
+        started = alive.copy()
         cnt = rcount[tile]
         # while stages can reach into the initial functions, their table values and slopes
         # for the tile's lanes, lanes innermost (contiguous loads instead of a gather per
@@ -302,12 +307,7 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
                         v = coef[nd, m, l]
                         for j in range(nd - 1, -1, -1):
                             v = v * sigma + coef[j, m, l]
-                        samp[m, l] = v
-                for l in range(L):
-                    if alive[l]:
-                        r = lane_row[tile, l]
-                        for m in range(n):
-                            buf[r, col, m] = samp[m, l]
+                        stage[col, m, l] = v
             if k_hi + 1 > nextk:
                 nextk = k_hi + 1
             # divergence (as the row stepper: not finite, or above diverged_above) and the
@@ -361,6 +361,14 @@ def build_tile(c, A, bw, dense, hidx, n: int, K: int, L: int, fsal: bool):
             if alive[l]:
                 _store_lane(T, H, Y, K1, FRESH, BP, NEXTK, STEPS, lane_row[tile, l], l, t, hr,
                             y, Ks, fresh, bp, nextk, steps[l])
+        # the samples of every lane that ran, up to its own last one (a lane decided in
+        # this call stopped writing with the step that decided it, as the row stepper)
+        for l in range(L):
+            if started[l]:
+                r = lane_row[tile, l]
+                for col in range(col0, NEXTK[r] - k0):
+                    for m in range(n):
+                        buf[r, col, m] = stage[col, m, l]
         return 0
 
     return advance_tile
