@@ -33,6 +33,7 @@ from roa_cli.dde.initial import HistoryTable
 from roa_cli.dde.stepper import delayed_stack, rk_attempt
 from roa_cli.dde.tableau import TABLEAUS
 from roa_cli.errors import IntegrationError, InputError
+from roa_cli.jit import jitted
 
 VERDICTS = ("converged", "diverged", "escaped", "undecided", "failed")
 #: verdicts that make a trajectory non-convergent for the bounds (sec:SimApproach)
@@ -150,6 +151,28 @@ class _SlidingWindow:
 
     def keep(self, index: np.ndarray) -> None:
         self.state = self.state.rows(index)
+
+
+def _first_below_loop(r, valid, delta):
+    """For each row i, the first k < valid[i] with r[i, k] < delta, or -1."""
+    out = np.full(r.shape[0], -1, dtype=np.int64)
+    for i in range(r.shape[0]):
+        for k in range(min(valid[i], r.shape[1])):
+            if r[i, k] < delta:
+                out[i] = k
+                break
+    return out
+
+
+def first_below(r: np.ndarray, valid: np.ndarray, delta: float) -> np.ndarray:
+    """(R,) the first sample k < valid[i] of each row with r(t_k) < delta (the convergence
+    test), -1 where there is none. Compiled where numba is installed (one pass that stops at
+    the first hit), else numpy; the same result either way."""
+    fn = jitted(_first_below_loop)
+    if fn is not None and r.dtype == np.float64:
+        return fn(r, np.ascontiguousarray(valid, dtype=np.int64), float(delta))
+    below = (r < delta) & (np.arange(r.shape[1])[None, :] < valid[:, None])
+    return np.where(below.any(axis=1), below.argmax(axis=1), -1)
 
 
 def row_breakpoints(table: HistoryTable, delays: tuple[float, ...], t_end: float) -> np.ndarray:
@@ -303,8 +326,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
             counts = valid.copy()
             verdict = np.full(b.ids.size, "", dtype=object)
             t_dec = np.full(b.ids.size, np.nan)
-            below = (r < delta) & (np.arange(width)[None, :] < valid[:, None])
-            first = np.where(below.any(axis=1), below.argmax(axis=1), -1)
+            first = first_below(r, valid, delta)
             conv = first >= 0
             verdict[conv] = "converged"
             t_dec[conv] = (k0 + first[conv]) * dt
@@ -349,13 +371,13 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
             if not b.ids.size:
                 break
             # carry samples beyond the chunk to the front of the buffer (in place: numpy
-            # copies overlapping ranges correctly), the rest is unwritten again. Columns from
-            # hi on were never written (NaN): only [0, hi) is touched
+            # copies overlapping ranges correctly). The other columns keep this chunk's
+            # samples: every running row writes each column up to the next chunk's end before
+            # it is read, and a row that stops early is read only up to its own count (valid)
             hi = int(b.next_k.max()) - k0 if b.next_k.size else 0
             hi = min(max(hi, L), L + extra)
             if hi > L:
                 buf[:, :hi - L] = buf[:, L:hi]
-            buf[:, max(hi - L, 0):hi] = np.nan
             k0 += L
     return collector.trajectories() if collector is not None else None
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from roa_cli import __version__
 from roa_cli.errors import StoreError, StoreMismatchError
+from roa_cli.store import writer
 
 SCHEMA_VERSION = "roa-run/1"
 
@@ -80,6 +81,7 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
         f.attrs["modified"] = _now()
         yield f
     finally:
+        writer.drain()          # no background sample write outlives its file
         f.close()
 
 

@@ -25,6 +25,8 @@ import h5py
 import numpy as np
 
 from roa_cli.dde.solve import VERDICTS, Trajectory
+from roa_cli.jit import jitted
+from roa_cli.store import writer
 from roa_cli.store.runfile import TEXT
 
 CODES = {name: i for i, name in enumerate(VERDICTS)}
@@ -85,21 +87,6 @@ def _append(ds, values, n0: int | None = None) -> int:
     return n0
 
 
-_JITTED: dict = {}
-
-
-def _jitted(fn):
-    """``fn`` compiled by numba (cached on disk), None without numba (numpy then)."""
-    if fn.__name__ not in _JITTED:
-        try:
-            import numba
-        except ImportError:   # pragma: no cover - numba missing
-            _JITTED[fn.__name__] = None
-        else:
-            _JITTED[fn.__name__] = numba.njit(cache=True)(fn)
-    return _JITTED[fn.__name__]
-
-
 def _pack_loop(x, r, rows, counts, px, pr, at):
     """Rows' first counts[i] samples of x (R, L, n) and r (R, L), one row after the other,
     into px, pr from ``at``."""
@@ -127,7 +114,7 @@ def _gather_loop(px, pr, starts, counts, ox, orr, at):
 
 
 def _gather(px, pr, starts, counts, ox, orr, at) -> None:
-    fn = _jitted(_gather_loop)
+    fn = jitted(_gather_loop)
     if fn is not None:
         fn(px, pr, starts, counts, ox, orr, at)
         return
@@ -242,6 +229,10 @@ class TrajectorySet:
         self._out_r = np.empty(0)
         self._out_len = 0
         self._out_pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # tid, k0, count
+        # the samples/ write in the background writer (roa_cli.store.writer) and the buffers
+        # of the previous one, free again once it has finished
+        self._write_job = None
+        self._spare_out = (np.empty((0, n)), np.empty(0))
         # pieces written to samples/ whose pieces/ rows wait for the next flush
         self._unindexed: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._provisional: list[tuple[int, int]] = []  # (pieces row, batch id) without a row yet
@@ -280,7 +271,7 @@ class TrajectorySet:
         c = counts[rows]
         total = int(c.sum())
         at = self._reserve(total)
-        pack = _jitted(_pack_loop)
+        pack = jitted(_pack_loop)
         if pack is not None and x.dtype == np.float64 and r.dtype == np.float64:
             pack(x, r, rows, c, self._pool_x, self._pool_r, at)
         else:
@@ -398,19 +389,34 @@ class TrajectorySet:
 
     # ---- writing ---------------------------------------------------------------------------
     def _write_pieces(self) -> None:
-        """Write the gathered pieces' samples; their pieces/ rows follow at the next flush."""
+        """Write the gathered pieces' samples, in the background writer; their pieces/ rows
+        follow at the next flush (which waits for the write first)."""
         if not self._out_pieces:
             return
         k = self._out_len
         start = self._len["x"]
-        _append(self.ds["x"], self._out_x[:k], start)
-        _append(self.ds["r"], self._out_r[:k], start)
+        self._wait_write()                  # one write at a time; its buffers are free again
+        x, r = self._out_x, self._out_r
+        self._write_job = writer.submit(self._write_samples, x[:k], r[:k], start)
+        self._out_x, self._out_r = self._spare_out
+        self._spare_out = (x, r)
         self._len["x"] = self._len["r"] = start + k
         tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
         starts = start + np.cumsum(counts) - counts
         self._unindexed.append((tids, k0, starts, counts))
         self._out_pieces = []
         self._out_len = 0
+
+    def _write_samples(self, x: np.ndarray, r: np.ndarray, start: int) -> None:
+        """(In the writer thread.) samples/x and samples/r from row ``start``."""
+        _append(self.ds["x"], x, start)
+        _append(self.ds["r"], r, start)
+
+    def _wait_write(self) -> None:
+        """Wait for this set's write in the background writer; its error is raised here."""
+        job, self._write_job = self._write_job, None
+        if job is not None:
+            job.result()
 
     def _append_ds(self, key: str, values) -> int:
         n0 = _append(self.ds[key], values, self._len[key])
@@ -421,6 +427,7 @@ class TrajectorySet:
         """Write everything decided so far (call at the end of each round); ``durable``
         also flushes the HDF5 file to disk."""
         self._write_pieces()
+        self._wait_write()      # pieces/ rows only for samples that are in the file
         if self.pending_rows:
             rows = self.pending_rows
             self._append_ds("p", np.array([r["p"] for r in rows]).reshape(len(rows), self.m))

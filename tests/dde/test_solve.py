@@ -247,3 +247,25 @@ def test_t_end_not_a_float_multiple_of_the_output_step(t_end, dt, backend):
                    NeverSmall(), backend=backend)[0]
     assert tr.verdict == "undecided", tr.reason
     assert tr.t.size == round(t_end / dt) + 1
+
+
+def test_first_below_compiled_and_numpy_agree(monkeypatch):
+    """The convergence test: first sample under delta within each row's valid count."""
+    import roa_cli.dde.solve as S
+
+    rng = np.random.default_rng(3)
+    r = rng.uniform(0.0, 1.0, size=(200, 37))
+    r[rng.uniform(size=r.shape) < 0.05] = np.nan
+    r[5] = 1.0                       # no hit
+    r[6, 0] = 0.01                   # hit at 0
+    r[7, :] = 0.01
+    valid = rng.integers(-2, 40, size=200)
+    valid[7] = 0                     # nothing valid: no hit although every value is small
+    compiled = S.first_below(r, valid, 0.1)
+    monkeypatch.setattr(S, "jitted", lambda fn: None)
+    numpy_ = S.first_below(r, valid, 0.1)
+    assert compiled.dtype.kind == "i" and np.array_equal(compiled, numpy_)
+    assert compiled[5] == -1 and compiled[6] == 0 and compiled[7] == -1
+    for i in range(200):       # the definition, row by row
+        hits = [k for k in range(min(max(valid[i], 0), 37)) if r[i, k] < 0.1]
+        assert compiled[i] == (hits[0] if hits else -1)

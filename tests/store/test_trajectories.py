@@ -97,7 +97,7 @@ def _drive(path, monkeypatch, flush_samples, budget, write_samples, compiled=Tru
     monkeypatch.setattr(T, "_WRITE_SAMPLES", write_samples)
     monkeypatch.setattr(T, "_POOL_MIN", min(write_samples, 1 << 16))   # small: compactions
     if not compiled:
-        monkeypatch.setattr(T, "_JITTED", {"_pack_loop": None, "_gather_loop": None})
+        monkeypatch.setattr(T, "jitted", lambda fn: None)     # the numpy copies
     rng = np.random.default_rng(seed)
     n, L = 2, 7
     col = Collector(n, 0.5)
