@@ -270,7 +270,13 @@ class Family(abc.ABC):
         idx = tuple(int(i) for i in norm.history_idx)
         return norm.of_function(lambda th: self.phi(th, P), self.breaks(P), P.shape[0],
                                 one_sided=lambda th, side: self.phi(th, P, side),
-                                history=lambda th, side: self.states_of(th, P, side, idx))
+                                history=lambda th, side: self.states_of(th, P, side, idx),
+                                constant_history=self.constant_in_theta(idx))
+
+    def constant_in_theta(self, states: tuple[int, ...]) -> bool:
+        """Whether phi's components ``states`` are known not to depend on theta (then their
+        sup norm is their value at 0). False unless a subclass can tell."""
+        return False
 
     def states_of(self, theta, P, side: str, states: tuple[int, ...]) -> np.ndarray:
         """phi(theta; p)[..., states] (B, J, len(states)), like :meth:`phi` (the same numbers);
@@ -529,6 +535,12 @@ class ExprFamily(Family):
         return left, right
 
     # -- evaluation ------------------------------------------------------------------------
+    def constant_in_theta(self, states: tuple[int, ...]) -> bool:
+        """True when no tree of ``states`` uses theta or a jump (at0, step, sign, ...: their
+        switch variables), e.g. the constant family phi = (p1, p2)."""
+        varying = {"theta", *(s.var for s in self.switches)}
+        return all(not (symbols(self._trees[int(i)]) & varying) for i in states)
+
     def states_of(self, theta, P, side: str, states: tuple[int, ...]) -> np.ndarray:
         """Only the trees of ``states`` are evaluated (each tree's operations are those of
         :meth:`phi`, so the numbers are the same)."""

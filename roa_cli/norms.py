@@ -684,7 +684,8 @@ class Norm(abc.ABC):
     # -- callables -------------------------------------------------------------------------
     def of_function(self, phi: PhiCallable, breaks: np.ndarray, batch: int, *,
                     one_sided: Optional[OneSided] = None, grid: int = 4096,
-                    history: Optional[OneSided] = None) -> np.ndarray:
+                    history: Optional[OneSided] = None,
+                    constant_history: bool = False) -> np.ndarray:
         """The norm of B initial functions given as a vectorised callable -> (B,).
 
         ``phi(theta)``: theta (J,) shared by all rows or (B, J) one row of times per function
@@ -694,7 +695,11 @@ class Norm(abc.ABC):
         theta -/+ eps, eps = 64 ulp(max(tau_max, 1)). ``history(theta, side)``, if given,
         returns only the history components phi[..., history_idx] (B, J, len(history_idx))
         for side "point", "left" or "right": the same numbers as phi and one_sided there, for
-        less work (the history part never needs the other states).
+        less work (the history part never needs the other states). ``constant_history``: the
+        caller knows that phi's history components do not depend on theta (no theta in their
+        expressions, no jumps): then the sup is their value at 0, which is what the grid and
+        the refinement below would find at every point (the same number; l2 norms are
+        computed as always; so are functions with a nan history value).
 
         sup: the maximum of ||phi^I|| over a grid of about ``grid`` points split at the breaks
         (with the one-sided limits at both ends of each piece and the point values at the
@@ -710,6 +715,9 @@ class Norm(abc.ABC):
             hist = np.zeros(B)
         elif self.tau_max == 0.0:
             hist = self.history_values(phi0) if self.history_kind == "sup" else np.zeros(B)
+        elif constant_history and self.history_kind == "sup" and \
+                not np.isnan(hist0 := self.history_values(phi0)).any():
+            hist = hist0                  # (a nan function: the general rules below)
         else:
             hv = self._history_of(phi, one_sided, history, B)
             if self.history_kind == "sup":

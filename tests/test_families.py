@@ -226,3 +226,31 @@ def test_states_of_and_norms_from_the_history_states_only(P, space):
     ref = norm.of_function(lambda th: fam.phi(th, P), fam.breaks(P), P.shape[0],
                            one_sided=lambda th, side: fam.phi(th, P, side))
     np.testing.assert_array_equal(fam.norms(P, norm), ref)
+
+
+@pytest.mark.parametrize("space", ["quotient", "pc", "m2"])
+def test_norms_of_families_constant_in_theta(P, space):
+    """A family whose history components do not depend on theta takes the shortcut (sup =
+    the value at 0) and gets the generic grid-and-refinement result bit for bit; theta or a
+    jump anywhere in a history component disables the shortcut."""
+    sysm = SimpleNamespace(states=("x1", "x2", "x3"), tau_max=TAU, values=SWING.values)
+    fam = family(sysm, ("p1", "p2"), x1="p1*cos(theta)", x2="p2", x3="p1*p2 - 3*w")
+    norm = make_norm(NormSpec(space, ("x2", "x3")), sysm.states, TAU)
+    assert fam.constant_in_theta((1, 2)) and not fam.constant_in_theta((0, 1))
+    finite = np.concatenate((P, [[0.0, -0.0], [-1e300, 1e300]]))
+    with_nan = np.concatenate((finite, [[np.nan, 1.0]]))     # nan: the general rules
+    for Q in (finite, with_nan):
+        generic = norm.of_function(lambda th: fam.phi(th, Q), fam.breaks(Q), Q.shape[0],
+                                   one_sided=lambda th, side: fam.phi(th, Q, side))
+        np.testing.assert_array_equal(fam.norms(Q, norm), generic)
+    if space == "quotient":      # the shortcut is taken: no grid search
+        def no_grid(*a, **k):
+            raise AssertionError("grid search for a function constant in theta")
+        norm._sup_of_function = no_grid
+        fam.norms(finite, norm)
+        with pytest.raises(AssertionError, match="grid search"):
+            fam.norms(with_nan, norm)
+    for x3 in ("p1*theta", "p2*at0(theta)", "p2*step(p1)"):
+        other = family(sysm, ("p1", "p2"), x1="p1", x2="p2", x3=x3)
+        assert not other.constant_in_theta((1, 2))
+        assert other.constant_in_theta((0, 1))
