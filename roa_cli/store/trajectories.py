@@ -135,6 +135,7 @@ class _Slots:
         self.spilled = np.zeros(0, dtype=np.int64)
         self._sorted = np.zeros(0, dtype=np.int64)
         self._order = np.zeros(0, dtype=np.int64)
+        self._last = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
     def add(self, ids) -> None:
         new = [int(t) for t in ids if int(t) not in self.of]
@@ -155,6 +156,14 @@ class _Slots:
         ids = np.asarray(ids, dtype=np.int64)
         if ids.size == 0:
             return np.zeros(0, dtype=np.int64)
+        last_ids, last = self._last
+        if last_ids.shape == ids.shape and np.array_equal(last_ids, ids):
+            return last.copy()             # the same rows as the last chunk (the usual case)
+        out = self._search(ids)
+        self._last = (ids.copy(), out.copy())
+        return out
+
+    def _search(self, ids: np.ndarray) -> np.ndarray:
         pos = np.minimum(np.searchsorted(self._sorted, ids), max(self._sorted.size - 1, 0))
         if self._sorted.size == 0 or np.any(self._sorted[pos] != ids):
             self.add(ids)
@@ -381,7 +390,9 @@ class TrajectorySet:
         have = self._out_x.shape[0]
         if self._out_len + need <= have:
             return
-        cap = max((5 * (self._out_len + need)) // 4, _POOL_MIN)      # kept for the next ones
+        # room for a whole write at once (kept for the next ones): growing by steps copied
+        # what was gathered so far every time (0.5 s in W2); untouched room costs nothing
+        cap = max((5 * (self._out_len + need)) // 4, _WRITE_SAMPLES + need, _POOL_MIN)
         ox, orr = np.empty((cap, self.n)), np.empty(cap)
         ox[:self._out_len] = self._out_x[:self._out_len]
         orr[:self._out_len] = self._out_r[:self._out_len]
