@@ -81,8 +81,10 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
         f.attrs["modified"] = _now()
         yield f
     finally:
-        writer.drain()          # no background sample write outlives its file
-        f.close()
+        try:
+            writer.drain()      # no background sample write outlives its file
+        finally:
+            f.close()
 
 
 @contextlib.contextmanager
