@@ -13,6 +13,8 @@ Variants (the numbers they give are wrong on purpose; only their time counts):
   noout      no output samples
   noscatter  (lock-step) output samples computed, not written into the sample buffer
   norec      row: every record into slot 0 (no compaction); lock-step: records not written
+  rowscatter (lock-step) each step's samples written lane by lane into the rows of the sample
+             buffer, as before the per-tile staging (the comparison of docs/engine.md)
 
 Each variant is generated from roa_cli/dde/kernel.py's build_kernel (or
 roa_cli/dde/lockstep.py's build_tile) source by a textual edit, in a temporary module (never
@@ -53,6 +55,15 @@ TILE_EDITS = {
     "noout": [("for kk in range(nextk, k_hi + 1):", "for kk in range(nextk, nextk):")],
     "noscatter": [("                        buf[r, col, m] = stage[col, m, l]",
                    "                        pass")],
+    "rowscatter": [("                        stage[col, m, l] = v\n",
+                    "                        stage[0, m, l] = v\n"
+                    "                for l in range(L):\n"
+                    "                    if alive[l]:\n"
+                    "                        r = lane_row[tile, l]\n"
+                    "                        for m in range(n):\n"
+                    "                            buf[r, col, m] = stage[0, m, l]\n"),
+                   ("                        buf[r, col, m] = stage[col, m, l]",
+                    "                        pass")],
     "norec": [("                        rec[tile, slot, o + l] = coef[j, m, l]",
                "                        pass")],
 }

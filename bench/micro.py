@@ -6,6 +6,7 @@
     python bench/micro.py sin             # libm's sin against vmath's, ns per call
     python bench/micro.py rhs-tile        # the swing rhs on 64 lanes through a pointer
     python bench/micro.py first-touch     # page faults of a fresh 64 MB array
+    python bench/micro.py h5-gil          # does h5py release the GIL while it writes?
 
 Each prints the fastest of 5 repetitions. On a shared machine compare numbers from one
 sitting only (alternate the versions being compared).
@@ -169,8 +170,39 @@ def first_touch() -> None:
         del a
 
 
+def h5_gil() -> None:
+    """A 512 MB write to an uncompressed chunked dataset (as the sample pool) in another
+    thread, three times, while this thread counts loop iterations: iterations per second
+    during the write against during a thread that sleeps as long. Near 100 %: h5py releases
+    the GIL while it copies (roa_cli.store.writer relies on it)."""
+    import tempfile
+    import threading
+
+    import h5py
+
+    data = np.random.default_rng(0).random((1 << 25, 2))
+    with tempfile.TemporaryDirectory() as tmp:
+        with h5py.File(Path(tmp) / "gil.h5", "w") as f:
+            ds = f.create_dataset("x", shape=data.shape, dtype="f8", chunks=(1 << 14, 2))
+            ds[...] = data                             # allocated; later writes overwrite
+
+            def count(target) -> float:
+                th = threading.Thread(target=target)
+                c, t0 = 0, time.perf_counter()
+                th.start()
+                while th.is_alive():
+                    c += 1
+                return c / (time.perf_counter() - t0), time.perf_counter() - t0
+
+            for i in range(3):
+                during, seconds = count(lambda: ds.__setitem__(Ellipsis, data))
+                idle, _ = count(lambda: time.sleep(seconds))
+                print(f"write {i + 1}: {seconds:.2f} s; this thread ran at "
+                      f"{100 * during / idle:.0f} % of its speed beside a sleeping thread")
+
+
 CASES = {"idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
-         "sin": sin, "rhs-tile": rhs_tile, "first-touch": first_touch}
+         "sin": sin, "rhs-tile": rhs_tile, "first-touch": first_touch, "h5-gil": h5_gil}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(CASES)
