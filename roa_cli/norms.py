@@ -45,6 +45,8 @@ import numpy as np
 from roa_cli.dde.initial import HistoryTable
 from roa_cli.errors import StudyError
 from roa_cli.expr.parse import suggestion
+from roa_cli.hypot import fast_hypot_matches_numpy
+from roa_cli.hypot import hypot_into as _hypot_into
 
 log = logging.getLogger(__name__)
 
@@ -256,7 +258,8 @@ _JITTED: dict = {}
 _prange = range
 #: module functions that compiled functions call: compiled by _jitted (a numba dispatcher is
 #: callable from Python too, so the numpy paths are unaffected)
-_HELPERS = ("_np_maximum", "_np_fmax", "_euclid_at", "_window_max_row")
+_HELPERS = ("_np_maximum", "_np_fmax", "_hypot_into", "_euclid_row",
+            "_block_suffix_max", "_window_max_row_clean", "_window_max_row")
 
 
 def _jitted(fn, parallel: bool = False):
@@ -1076,18 +1079,28 @@ def _np_fmax(a, b):
     return a if a >= b else b
 
 
-def _euclid_at(x, b, k, idx):
-    """euclid of x[b, k, idx]: 0 for no index, |x| for one, np.hypot folded left to right
-    (as np.hypot.reduce) for several."""
+def _euclid_row(x, b, idx, m, fast, dst, tmp_a, tmp_b):
+    """dst[k] = euclid of x[b, k, idx] for k < m: 0 for no index, |x| for one, np.hypot
+    folded left to right (as np.hypot.reduce) for several, by _hypot_into (``fast`` as
+    there). tmp_a and tmp_b: (m,) scratch."""
     c = idx.shape[0]
     if c == 0:
-        return 0.0
-    v = x[b, k, idx[0]]
+        for k in range(m):
+            dst[k] = 0.0
+        return
     if c == 1:
-        return abs(v)
+        for k in range(m):
+            dst[k] = abs(x[b, k, idx[0]])
+        return
+    for k in range(m):
+        tmp_a[k] = x[b, k, idx[0]]
     for q in range(1, c):
-        v = math.hypot(v, x[b, k, idx[q]])
-    return v
+        for k in range(m):
+            tmp_b[k] = x[b, k, idx[q]]
+        _hypot_into(tmp_a, tmp_b, dst, m, fast)
+        if q < c - 1:
+            for k in range(m):
+                tmp_a[k] = dst[k]
 
 
 def _window_max_row(vals, prev_suffix, cur, cur_len, running, b, out):
@@ -1098,6 +1111,15 @@ def _window_max_row(vals, prev_suffix, cur, cur_len, running, b, out):
     prefix, all updated in place. Returns the row's new cur_len."""
     m = vals.shape[0]
     w = cur.shape[0]
+    nan = 0                      # NaN in what this call reads: then the rules above, else max
+    for i in range(m):
+        nan += 1 if vals[i] != vals[i] else 0
+    for i in range(w + 1):
+        nan += 1 if prev_suffix[i] != prev_suffix[i] else 0
+    for i in range(cur_len):
+        nan += 1 if cur[i] != cur[i] else 0
+    if nan == 0:
+        return _window_max_row_clean(vals, prev_suffix, cur, cur_len, running, b, out)
     cl = cur_len
     run = running[b]
     pos = 0
@@ -1116,16 +1138,54 @@ def _window_max_row(vals, prev_suffix, cur, cur_len, running, b, out):
                 run = pref
         cl += take
         pos += take
-        if cl == w:                             # np.maximum.accumulate(cur[::-1])[::-1]
-            a = cur[w - 1]
-            prev_suffix[w - 1] = a
-            for i in range(w - 2, -1, -1):
-                a = _np_maximum(a, cur[i])
-                prev_suffix[i] = a
+        if cl == w:
+            _block_suffix_max(cur, prev_suffix)
             cl = 0
             run = -np.inf
     running[b] = run
     return cl
+
+
+def _window_max_row_clean(vals, prev_suffix, cur, cur_len, running, b, out):
+    """_window_max_row where nothing it reads is NaN: np.maximum and np.fmax are then both
+    the plain max that keeps the first argument on ties, so the same values come out of
+    short compare-and-select chains without the NaN branches (about twice as fast)."""
+    m = vals.shape[0]
+    w = cur.shape[0]
+    cl = cur_len
+    run = running[b]
+    pos = 0
+    while pos < m:
+        take = m - pos
+        if w - cl < take:
+            take = w - cl
+        acc = vals[pos]
+        for i in range(take):
+            v = vals[pos + i]
+            acc = v if v > acc else acc
+            pref = run if run >= acc else acc
+            s = prev_suffix[cl + i + 1]
+            out[pos + i] = pref if pref >= s else s
+            cur[cl + i] = v
+        run = run if run >= acc else acc
+        cl += take
+        pos += take
+        if cl == w:
+            _block_suffix_max(cur, prev_suffix)
+            cl = 0
+            run = -np.inf
+    running[b] = run
+    return cl
+
+
+def _block_suffix_max(cur, prev_suffix):
+    """prev_suffix[:w] = np.maximum.accumulate(cur[::-1])[::-1] for a full block cur (w,)."""
+    w = cur.shape[0]
+    a = cur[w - 1]
+    prev_suffix[w - 1] = a
+    for i in range(w - 2, -1, -1):
+        a = _np_maximum(a, cur[i])
+        prev_suffix[i] = a
 
 
 def _trailing_max_loop(vals, prev_suffix, cur, cur_len, running, out):
@@ -1139,30 +1199,34 @@ def _trailing_max_loop(vals, prev_suffix, cur, cur_len, running, out):
 
 
 def _sup_push_loop(samples, hidx, pidx, outer, init_sup, K, k_first, prev_suffix, cur, cur_len,
-                   running, out):
+                   running, fast, out):
     """SlidingState.push for sup kinds, compiled, rows in parallel: the numpy path's
-    operations in its order. ||x^I|| (_euclid_at), its trailing max (_window_max_row),
+    operations in its order. ||x^I|| (_euclid_row), its trailing max (_window_max_row),
     np.fmax with the initial window's part (0 from k = K on), ||x^P|| and the outer norm as
     outer_norm (outer 1, 2, or 3 for inf). samples (B, m, n) -> out (B, m); prev_suffix, cur,
     running updated in place (every row's block position moves from cur_len to
-    (cur_len + m) % w)."""
+    (cur_len + m) % w). ``fast``: the vectorised hypot (roa_cli.hypot) where it was checked
+    to equal np.hypot, else libm's."""
     B, m, _ = samples.shape
-    hv = np.empty((B, m))
     for b in _prange(B):
-        for k in range(m):
-            hv[b, k] = _euclid_at(samples, b, k, hidx)
-        _window_max_row(hv[b], prev_suffix[b], cur[b], cur_len, running, b, out[b])
+        hv = np.empty(m)
+        av = np.empty(m)
+        pv = np.empty(m)
+        tmp = np.empty(m)
+        _euclid_row(samples, b, hidx, m, fast, hv, av, tmp)
+        _window_max_row(hv, prev_suffix[b], cur[b], cur_len, running, b, out[b])
         for k in range(m):
             g = k_first + k
-            a = _np_fmax(out[b, k], init_sup[b, g] if g < K else 0.0)
-            p = _euclid_at(samples, b, k, pidx)
-            if outer == 1:
-                r = a + p
-            elif outer == 2:
-                r = math.hypot(a, p)
-            else:
-                r = _np_maximum(a, p)
-            out[b, k] = r
+            av[k] = _np_fmax(out[b, k], init_sup[b, g] if g < K else 0.0)
+        _euclid_row(samples, b, pidx, m, fast, pv, hv, tmp)
+        if outer == 1:
+            for k in range(m):
+                out[b, k] = av[k] + pv[k]
+        elif outer == 2:
+            _hypot_into(av, pv, out[b], m, fast)
+        else:
+            for k in range(m):
+                out[b, k] = _np_maximum(av[k], pv[k])
 
 
 class _TrailingWindow:
@@ -1322,7 +1386,7 @@ class SlidingState:
         samples = np.asarray(samples, dtype=float)
         init = np.ascontiguousarray(init, dtype=float)
         _compiled_sup()(samples, hidx, pidx, outer, init, K, self.k, win.prev_suffix, win.cur,
-                        win.cur_len, win.running, out)
+                        win.cur_len, win.running, fast_hypot_matches_numpy(), out)
         win.cur_len = (win.cur_len + m) % win.w
         self.k += m
         return out

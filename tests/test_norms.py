@@ -596,13 +596,18 @@ def test_compiled_initial_window_is_the_numpy_one(numpy_only, hist, dt):
         np.testing.assert_allclose(fast[:, k], ref_k, rtol=1e-11)
 
 
+@pytest.mark.parametrize("fast_hypot", [True, False])
 @pytest.mark.parametrize("outer", [1.0, 2.0, math.inf])
 @pytest.mark.parametrize("history", [(1,), (0, 2), (0, 1, 2), ()])
-def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history):
+def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history, fast_hypot):
     """SlidingState.push of sup norms (PC and quotient; one, several or no history states;
     every outer p): the parallel compiled pass and the numpy path give the same r bit for bit
-    (uneven chunks, rows dropped, NaN, inf and huge values)."""
-    from roa_cli import norms
+    (uneven chunks, rows dropped, NaN, inf and huge values), with the vectorised hypot (where
+    its check passes here) and with libm's."""
+    from roa_cli import hypot, norms
+
+    if not fast_hypot:
+        monkeypatch.setattr(hypot, "_VERDICT", [False])
 
     rng = np.random.default_rng(8)
     B, n, dt, tau = 7, 3, 0.05, 1.03
@@ -679,6 +684,33 @@ def test_compiled_window_max_is_the_numpy_one(monkeypatch):
     full = norms._TrailingWindow(1, w, "max").push(vals[:1])
     brute = [np.max(vals[0, max(0, k - w + 1):k + 1]) for k in range(120)]
     np.testing.assert_array_equal(full[0], brute)
+
+
+def test_compiled_window_max_without_nan_keeps_numpys_ties(monkeypatch):
+    """Rows with no NaN take the compiled window's short path (plain max): with many ties,
+    zeros and inf, the numpy push's bits (the values are norms: never -0, whose ties numpy's
+    own SIMD and scalar loops resolve differently); a NaN that
+    arrives in a later chunk (then held in the current block) switches a row to the NaN rules
+    with the same results."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(11)
+    B, w = 6, 5
+    vals = rng.integers(0, 3, size=(B, 90)).astype(float)
+    vals[1, ::7] = 0.0
+    vals[2, 40] = np.inf
+    vals[3, 33] = np.nan                   # in the chunk 30..34, inside a block
+    cuts = [0, 2, 3, 9, 17, 30, 34, 35, 61, 90]
+
+    def run():
+        win = norms._TrailingWindow(B, w, "max")
+        return [win.push(vals[:, a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+
+    fast = run()
+    _numpy_window(monkeypatch)
+    ref = run()
+    for a, b in zip(ref, fast):
+        np.testing.assert_array_equal(a.view(np.int64), b.view(np.int64))
 
 
 @pytest.mark.parametrize("depth", [1, 2, 3, 4, 7])
