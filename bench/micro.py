@@ -7,6 +7,8 @@
     python bench/micro.py rhs-tile        # the swing rhs on 64 lanes through a pointer
     python bench/micro.py first-touch     # page faults of a fresh 64 MB array
     python bench/micro.py h5-gil          # does h5py release the GIL while it writes?
+    python bench/micro.py hypot           # roa_cli.hypot's loop against libm's hypot
+    python bench/micro.py window-max      # the compiled window max, with and without NaN
 
 Each prints the fastest of 5 repetitions. On a shared machine compare numbers from one
 sitting only (alternate the versions being compared).
@@ -201,7 +203,42 @@ def h5_gil() -> None:
                       f"{100 * during / idle:.0f} % of its speed beside a sleeping thread")
 
 
-CASES = {"idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
+def hypot() -> None:
+    """roa_cli.hypot.hypot_into on 2e6 pairs, the fast loop against libm's hypot for every
+    value (fast=False), and np.hypot: ns per value."""
+    from roa_cli.hypot import fast_hypot_matches_numpy, hypot_into
+    from roa_cli.jit import jitted
+
+    fn = jitted(hypot_into)
+    rng = np.random.default_rng(0)
+    N = 2_000_000
+    x, y, out = rng.normal(size=N), rng.normal(size=N), np.empty(N)
+    print(f"check passed here: {fast_hypot_matches_numpy()}")
+    for fast in (True, False):
+        seconds = best_of(lambda: fn(x, y, out, N, fast))
+        print(f"hypot_into fast={fast}: {seconds / N * 1e9:.1f} ns per value")
+    print(f"np.hypot: {best_of(lambda: np.hypot(x, y)) / N * 1e9:.1f} ns per value")
+
+
+def window_max() -> None:
+    """_TrailingWindow.push (compiled) of 72 rows x 400 values, window 401, one thread's work
+    (run with NUMBA_NUM_THREADS=1 for the figure of docs/profile.md): NaN-free rows (the
+    compare-and-select path) and rows with one NaN in every window (the NaN rules)."""
+    from roa_cli import norms
+
+    rng = np.random.default_rng(0)
+    B, m, w = 72, 400, 401
+    for label, nan in (("no NaN", False), ("a NaN per row", True)):
+        vals = np.abs(rng.normal(size=(B, m)))
+        if nan:
+            vals[:, 7] = np.nan
+        win = norms._TrailingWindow(B, w, "max")
+        win.push(vals)
+        seconds = best_of(lambda: win.push(vals), number=50)
+        print(f"window max, {label}: {seconds / (B * m) * 1e9:.1f} ns per value")
+
+
+CASES = {"hypot": hypot, "window-max": window_max, "idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
          "sin": sin, "rhs-tile": rhs_tile, "first-touch": first_touch, "h5-gil": h5_gil}
 
 if __name__ == "__main__":

@@ -1149,7 +1149,8 @@ def _window_max_row(vals, prev_suffix, cur, cur_len, running, b, out):
 def _window_max_row_clean(vals, prev_suffix, cur, cur_len, running, b, out):
     """_window_max_row where nothing it reads is NaN: np.maximum and np.fmax are then both
     the plain max that keeps the first argument on ties, so the same values come out of
-    short compare-and-select chains without the NaN branches (about twice as fast)."""
+    short compare-and-select chains without the NaN branches (10 - 25 % faster, `python
+    bench/micro.py window-max`)."""
     m = vals.shape[0]
     w = cur.shape[0]
     cl = cur_len
