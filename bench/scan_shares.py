@@ -11,7 +11,8 @@ the time ``flush`` and later writes wait for the background writer), the initial
 (``Family.norms``, ``Family.table``), ``Scanner.write_rays`` / ``write_bounds``; and, in the
 writer thread, the sample writes themselves. Parts nest (integrate holds the kernel, r(t) and
 the sink's chunk and verdicts), so the shares do not add up to 100 %. Prints one line per
-part: seconds and share of ``run_scan``. Not part of ``make test``.
+part: seconds and share of ``run_scan``, then how many samples r(t) took in how many pushes.
+Not part of ``make test``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,15 @@ def main(argv=None) -> None:
     wrap(RUN, "integrate", "integrate")
     wrap(kernel.NumbaAdvance, "__call__", "kernel calls")
     wrap(S._SlidingWindow, "push", "r(t) (norm window push)")
+    pushes = {"calls": 0, "rows": 0, "samples": 0}
+    timed_push = S._SlidingWindow.push
+
+    def counted_push(self, samples, valid):
+        pushes["calls"] += 1
+        pushes["rows"] += samples.shape[0]
+        pushes["samples"] += samples.shape[0] * samples.shape[1]
+        return timed_push(self, samples, valid)
+    S._SlidingWindow.push = counted_push
     wrap(T.TrajectorySet, "chunk", "sink: chunk staging")
     wrap(T.TrajectorySet, "verdicts", "sink: verdicts (pieces gathered)")
     wrap(T.TrajectorySet, "flush", "sink: flush")
@@ -74,6 +84,10 @@ def main(argv=None) -> None:
     print(f"{which}: run_scan {wall:.1f} s")
     for label, sec in acc.items():
         print(f"  {label:34s} {sec:6.1f} s  {100 * sec / wall:5.1f} %")
+    if pushes["calls"]:
+        per = acc.get("r(t) (norm window push)", 0.0) / max(pushes["samples"], 1) * 1e9
+        print(f"  r(t): {pushes['samples']:.3g} samples in {pushes['calls']} pushes of "
+              f"{pushes['rows'] / pushes['calls']:.1f} rows on average, {per:.0f} ns a sample")
 
 
 if __name__ == "__main__":

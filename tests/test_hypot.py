@@ -48,10 +48,15 @@ def test_the_check_passes_where_libm_is_glibc_x86_64():
 
 
 def test_fast_loop_is_np_hypot_where_the_check_passed():
-    """Pairs other than the check's (a separate seed, magnitudes 1e-12 .. 1e12, both signs,
-    ratios up to 1e24) and values of a norm's range: bit for bit np.hypot."""
+    """Where the check passed: pairs other than the check's (a separate seed, magnitudes
+    1e-12 .. 1e12, both signs, ratios up to 1e24) and values of a norm's range are bit for
+    bit np.hypot. Where it failed, it failed for a reason: the fast loop does differ from
+    np.hypot on the check's own pairs (so the loops rightly use libm)."""
     if not H.fast_hypot_matches_numpy():
-        pytest.skip("this libm's hypot is not Borges' formula: the loops use libm")
+        x, y = H._check_pairs()
+        with np.errstate(over="ignore"):
+            assert not np.array_equal(_run(x, y, True), np.hypot(x, y))
+        return
     for seed in (1, 2):
         x, y = _pairs(seed)
         np.testing.assert_array_equal(_bits(_run(x, y, True)), _bits(np.hypot(x, y)))
