@@ -100,7 +100,9 @@ class Sink(Protocol):
 
     def chunk(self, ids: np.ndarray, k0: int, counts: np.ndarray, x: np.ndarray,
               r: np.ndarray) -> None:
-        """Samples k0 .. k0 + counts[i] - 1 of trajectories ``ids``: x (R, L, n), r (R, L)."""
+        """Samples k0 .. k0 + counts[i] - 1 of trajectories ``ids``: the first counts[i]
+        columns of x (R, L', n) and r (R, L), L' >= L (x may be the engine's whole sample
+        buffer, wider than the chunk: read only up to counts[i])."""
 
     def verdicts(self, ids: np.ndarray, verdicts: list[str], t_decided: np.ndarray,
                  reasons: list[str], steps: np.ndarray, rejected: np.ndarray) -> None:
@@ -173,6 +175,108 @@ def first_below(r: np.ndarray, valid: np.ndarray, delta: float) -> np.ndarray:
         return fn(r, np.ascontiguousarray(valid, dtype=np.int64), float(delta))
     below = (r < delta) & (np.arange(r.shape[1])[None, :] < valid[:, None])
     return np.where(below.any(axis=1), below.argmax(axis=1), -1)
+
+
+#: ChunkVerdicts.code: 0 still running, else 1 + the index of the verdict in VERDICTS
+RUNNING = 0
+_CONVERGED, _DIVERGED, _ESCAPED, _UNDECIDED, _FAILED = (1 + VERDICTS.index(v) for v in (
+    "converged", "diverged", "escaped", "undecided", "failed"))
+
+
+@dataclass
+class ChunkVerdicts:
+    """What one chunk decided, row by row (the driver's rules, see the module docstring).
+
+    code:    RUNNING, or 1 + index into VERDICTS
+    t_dec:   time of the verdict (nan while running)
+    counts:  samples to keep (up to the first converged one)
+    r_end:   r(t_end) of the rows decided at t_end (nan elsewhere)
+    """
+
+    code: np.ndarray
+    t_dec: np.ndarray
+    counts: np.ndarray
+    r_end: np.ndarray
+
+
+def _chunk_verdicts_loop(r, valid, status, t_stop, k0, delta, dt, last, escaped_above, t_end,
+                         code, t_dec, counts, r_end):
+    """chunk_verdicts in one pass over the rows; returns how many rows were decided."""
+    done = 0
+    m = r.shape[1]
+    for i in range(r.shape[0]):
+        v = valid[i]
+        counts[i] = v
+        t_dec[i] = np.nan
+        r_end[i] = np.nan
+        c = RUNNING
+        first = -1
+        for k in range(min(v, m)):
+            if r[i, k] < delta:
+                first = k
+                break
+        if first >= 0:
+            c = _CONVERGED
+            t_dec[i] = (k0 + first) * dt
+            counts[i] = first + 1
+        elif status[i] == 1:
+            c = _DIVERGED
+            t_dec[i] = t_stop[i]
+        elif status[i] == 2:
+            c = _FAILED
+            t_dec[i] = t_stop[i]
+        elif last:
+            re = r[i, max(v - 1, 0)]
+            r_end[i] = re
+            c = _ESCAPED if re >= escaped_above else _UNDECIDED
+            t_dec[i] = t_end
+        code[i] = c
+        if c != RUNNING:
+            done += 1
+    return done
+
+
+def chunk_verdicts(r: np.ndarray, valid: np.ndarray, status: np.ndarray, t_stop: np.ndarray,
+                   k0: int, delta: float, dt: float, last: bool, escaped_above: float,
+                   t_end: float) -> ChunkVerdicts:
+    """The verdicts of a chunk from r (R, width), the samples present per row (``valid``: the
+    kernel stops a diverged row early) and the kernel's per-row state: converged at
+    the first sample with r < delta (before the kernel's own diverged / failed, which it
+    gives at its step), and at the last chunk (``last``) escaped / undecided by r(t_end).
+    Compiled where numba is installed (one pass instead of a dozen numpy ones per chunk, which
+    for the small batches of a star scan cost more than the test itself), else numpy; the
+    same numbers either way (tests/dde/test_solve.py)."""
+    R = r.shape[0]
+    out = ChunkVerdicts(np.empty(R, dtype=np.int8), np.empty(R), np.empty(R, dtype=np.int64),
+                        np.empty(R))
+    fn = jitted(_chunk_verdicts_loop)
+    if fn is not None and r.dtype == np.float64:
+        fn(r, np.ascontiguousarray(valid, dtype=np.int64), np.ascontiguousarray(status),
+           np.ascontiguousarray(t_stop, dtype=np.float64), int(k0), float(delta), float(dt),
+           bool(last), float(escaped_above), float(t_end), out.code, out.t_dec, out.counts,
+           out.r_end)
+        return out
+    first = first_below(r, valid, delta)
+    conv = first >= 0
+    code = np.zeros(R, dtype=np.int8)
+    t_dec = np.full(R, np.nan)
+    counts = valid.copy()
+    code[conv] = _CONVERGED
+    t_dec[conv] = (k0 + first[conv]) * dt
+    counts[conv] = first[conv] + 1
+    for s, c in ((1, _DIVERGED), (2, _FAILED)):
+        m = (~conv) & (status == s)
+        code[m] = c
+        t_dec[m] = t_stop[m]
+    r_end = np.full(R, np.nan)
+    if last:
+        rest = code == RUNNING
+        r_end[rest] = r[np.arange(R), np.maximum(valid - 1, 0)][rest]
+        esc = rest & (r_end >= escaped_above)
+        code[esc] = _ESCAPED
+        code[rest & ~esc] = _UNDECIDED
+        t_dec[rest] = t_end
+    return ChunkVerdicts(code, t_dec, counts, r_end)
 
 
 def row_breakpoints(table: HistoryTable, delays: tuple[float, ...], t_end: float) -> np.ndarray:
@@ -320,48 +424,33 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
                      cap, div, tau_max, options, reasons)
             # every running row now has samples up to k_last
             width = k_last - k0 + 1
-            valid = np.minimum(b.next_k - k0, width)          # samples present per row
             samples = buf[:, :width]
+            valid = np.minimum(b.next_k - k0, width)          # samples present per row
             r = window.push(samples, valid)
-            counts = valid.copy()
-            verdict = np.full(b.ids.size, "", dtype=object)
-            t_dec = np.full(b.ids.size, np.nan)
-            first = first_below(r, valid, delta)
-            conv = first >= 0
-            verdict[conv] = "converged"
-            t_dec[conv] = (k0 + first[conv]) * dt
-            counts[conv] = first[conv] + 1
-            for code, name in ((1, "diverged"), (2, "failed")):
-                m = (~conv) & (b.status == code)
-                verdict[m] = name
-                t_dec[m] = b.t_stop[m]
-            if k_last == k_end:
-                rest = (verdict == "")
-                r_end = r[np.arange(b.ids.size), np.maximum(valid - 1, 0)]
-                esc = rest & (r_end >= options.escaped_above)
-                verdict[esc] = "escaped"
-                verdict[rest & ~esc] = "undecided"
-                t_dec[rest] = options.t_end
-            sink.chunk(ids_out[b.ids], k0, counts, samples, r)
-            done = verdict != ""
-            if np.any(done):
+            cv = chunk_verdicts(r, valid, b.status, b.t_stop, k0, delta, dt, k_last == k_end,
+                                options.escaped_above, options.t_end)
+            # the whole buffer (C-contiguous, so sinks copy a row's samples in one go); only
+            # the first counts[i] columns of a row are this chunk's samples
+            sink.chunk(ids_out[b.ids], k0, cv.counts, buf, r)
+            done = np.flatnonzero(cv.code)
+            if done.size:
+                verdict = [VERDICTS[c - 1] for c in cv.code[done].tolist()]
                 why = []
-                for i in np.flatnonzero(done):
-                    v = verdict[i]
+                for i, v in zip(done.tolist(), verdict):
                     if v == "converged":
-                        why.append(f"r(t) < converged_below = {delta:g} at t = {t_dec[i]:g}")
+                        why.append(f"r(t) < converged_below = {delta:g} at t = {cv.t_dec[i]:g}")
                     elif v in ("diverged", "failed"):
                         why.append(reasons[b.reason_idx[i]])
                     elif v == "escaped":
-                        why.append(f"r(t_end) = {r_end[i]:.4g} >= escaped_above = "
+                        why.append(f"r(t_end) = {cv.r_end[i]:.4g} >= escaped_above = "
                                    f"{options.escaped_above:g}")
                     else:
-                        why.append(f"converged_below <= r(t_end) = {r_end[i]:.4g} < "
+                        why.append(f"converged_below <= r(t_end) = {cv.r_end[i]:.4g} < "
                                    f"escaped_above = {options.escaped_above:g}")
-                sink.verdicts(ids_out[b.ids[done]], list(verdict[done]), t_dec[done], why,
+                sink.verdicts(ids_out[b.ids[done]], verdict, cv.t_dec[done], why,
                               b.steps[done], b.rejected[done])
-                decided_total += int(done.sum())
-                keep = np.flatnonzero(~done)
+                decided_total += int(done.size)
+                keep = np.flatnonzero(cv.code == RUNNING)
                 b.keep(keep)
                 hist.keep(keep)
                 window.keep(keep)

@@ -100,6 +100,43 @@ def _pack_loop(x, r, rows, counts, px, pr, at):
             at += 1
 
 
+def _stage_loop(x, r, counts, slots, px, pr, at, buffered, flush, starts, full):
+    """TrajectorySet.chunk's staging in one pass, where every row has samples: row i's first
+    counts[i] samples of x (R, L', n) and r (R, L) go to px, pr from ``at`` one row after the
+    other (starts[i]: where), buffered[slots[i]] grows by counts[i], and full[:nfull] lists
+    the slots that reached ``flush``, in row order. Returns (total, nfull); nfull is -1 (and
+    nothing is done) if a row has no samples, -2 if the pool has no room for ``total``. A row
+    of a C-contiguous x is one flat copy (x is the engine's whole sample buffer)."""
+    R = counts.shape[0]
+    n = px.shape[1]
+    total = 0
+    for i in range(R):
+        if counts[i] <= 0 or counts[i] > x.shape[1] or counts[i] > r.shape[1]:
+            return total, -1
+        total += counts[i]
+    if at + total > px.shape[0]:
+        return total, -2
+    fx = px.reshape(px.shape[0] * n)
+    nfull = 0
+    for i in range(R):
+        c = counts[i]
+        starts[i] = at
+        src = x[i, :c].reshape(c * n)
+        dst = fx[at * n:(at + c) * n]
+        for q in range(c * n):
+            dst[q] = src[q]
+        rr = r[i]
+        for k in range(c):
+            pr[at + k] = rr[k]
+        at += c
+        s = slots[i]
+        buffered[s] += c
+        if buffered[s] >= flush:
+            full[nfull] = s
+            nfull += 1
+    return total, nfull
+
+
 def _gather_loop(px, pr, starts, counts, ox, orr, at):
     """The pool rows starts[i] .. starts[i] + counts[i] - 1, segment after segment, into
     ox, orr from ``at`` (the source and target ranges may overlap only with at <= start)."""
@@ -273,7 +310,32 @@ class TrajectorySet:
         self._slots.add(ids)
 
     def chunk(self, ids, k0, counts, x, r):
+        """Stage samples k0 .. k0 + counts[i] - 1 of trajectories ``ids`` (x (R, L', n) and
+        r (R, L), L' >= L: only the first counts[i] columns are read)."""
         counts = np.asarray(counts, dtype=np.int64)
+        stage = jitted(_stage_loop)
+        if (stage is not None and x.dtype == np.float64 and r.dtype == np.float64
+                and x.flags.c_contiguous and r.flags.c_contiguous and counts.size
+                and counts.min() > 0):
+            # the usual case, every row with samples: one compiled pass (_stage_loop)
+            ids = np.asarray(ids)
+            slots = self._slots.lookup(ids)
+            starts = np.empty(counts.size, dtype=np.int64)
+            full = np.empty(counts.size, dtype=np.int64)
+            args = [x, r, counts, slots, self._pool_x, self._pool_r, self._pool_len,
+                    self._slots.buffered, _FLUSH_SAMPLES, starts, full]
+            total, nfull = stage(*args)
+            if nfull == -2:
+                args[6] = self._reserve(total)
+                args[4], args[5] = self._pool_x, self._pool_r
+                total, nfull = stage(*args)
+            if nfull >= 0:
+                self._pool_len = args[6] + total
+                self._seg_new.append((slots, np.full(counts.size, int(k0), dtype=np.int64),
+                                      starts, counts.copy()))
+                self._live += total
+                self._after_staging(slots[:0] if nfull == 0 else full[:nfull])
+                return
         rows = np.flatnonzero(counts > 0)
         if rows.size == 0:
             return
@@ -284,9 +346,8 @@ class TrajectorySet:
         if pack is not None and x.dtype == np.float64 and r.dtype == np.float64:
             pack(x, r, rows, c, self._pool_x, self._pool_r, at)
         else:
-            keep = np.arange(x.shape[1])[None, :] < c[:, None]
-            self._pool_x[at:at + total] = x[rows][keep]
-            self._pool_r[at:at + total] = r[rows][keep]
+            self._pool_x[at:at + total] = x[rows][np.arange(x.shape[1])[None, :] < c[:, None]]
+            self._pool_r[at:at + total] = r[rows][np.arange(r.shape[1])[None, :] < c[:, None]]
         self._pool_len = at + total
         slots = self._slots.lookup(np.asarray(ids)[rows])
         starts = at + np.cumsum(c) - c
@@ -294,11 +355,15 @@ class TrajectorySet:
         self._live += total
         buf = self._slots.buffered
         buf[slots] += c
-        full = slots[buf[slots] >= _FLUSH_SAMPLES]
+        self._after_staging(slots[buf[slots] >= _FLUSH_SAMPLES])
+
+    def _after_staging(self, full: np.ndarray) -> None:
+        """The spill rules after a chunk: trajectories with _FLUSH_SAMPLES buffered samples
+        (``full``), then all of them if the pool holds more than _BUDGET_SAMPLES."""
         if full.size:
             self._spill(full)
         if self._live > _BUDGET_SAMPLES:    # many long rows: spill them all
-            self._spill(np.flatnonzero(buf > 0))
+            self._spill(np.flatnonzero(self._slots.buffered > 0))
 
     def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
         ids = [int(t) for t in ids]

@@ -249,6 +249,50 @@ def test_t_end_not_a_float_multiple_of_the_output_step(t_end, dt, backend):
     assert tr.t.size == round(t_end / dt) + 1
 
 
+@pytest.mark.parametrize("last", [False, True])
+def test_chunk_verdicts_compiled_and_numpy_agree(monkeypatch, last):
+    """A chunk's verdicts: converged at the first small r within the valid samples, before
+    the kernel's diverged / failed; at the last chunk escaped or undecided by r(t_end)."""
+    import roa_cli.dde.solve as S
+
+    rng = np.random.default_rng(11)
+    R, m, k0, dt = 300, 23, 460, 0.05
+    r = rng.uniform(0.0, 3.0, size=(R, m))
+    r[rng.uniform(size=r.shape) < 0.05] = np.nan
+    valid = rng.integers(-1, m + 1, size=R).clip(max=m)
+    status = rng.choice(np.array([0, 0, 0, 1, 2], dtype=np.int8), size=R)
+    t_stop = np.where(status > 0, rng.uniform(0, 30, size=R), np.nan)
+    args = (r, valid, status, t_stop, k0, 0.2, dt, last, 2.0, 1000.0)
+    compiled = S.chunk_verdicts(*args)
+    monkeypatch.setattr(S, "jitted", lambda fn: None)
+    numpy_ = S.chunk_verdicts(*args)
+    for name in ("code", "t_dec", "counts", "r_end"):
+        a, b = getattr(compiled, name), getattr(numpy_, name)
+        assert a.dtype == b.dtype and a.shape == (R,)
+        assert np.array_equal(a, b, equal_nan=True), name
+    code = compiled.code
+    for i in range(R):        # the definition, row by row
+        hits = [k for k in range(max(valid[i], 0)) if r[i, k] < 0.2]
+        if hits:
+            want, t, c = "converged", (k0 + hits[0]) * dt, hits[0] + 1
+        elif status[i]:
+            want, t, c = ("diverged", "failed")[status[i] - 1], t_stop[i], valid[i]
+        elif last:
+            re = r[i, max(valid[i] - 1, 0)]
+            want, t, c = ("escaped" if re >= 2.0 else "undecided"), 1000.0, valid[i]
+            assert compiled.r_end[i] == re or (np.isnan(re) and np.isnan(compiled.r_end[i]))
+        else:
+            want, t, c = None, np.nan, valid[i]
+        assert (S.VERDICTS[code[i] - 1] if code[i] else None) == want
+        assert compiled.t_dec[i] == t or (np.isnan(t) and np.isnan(compiled.t_dec[i]))
+        assert compiled.counts[i] == c
+    assert {"converged", "diverged", "failed"} <= {S.VERDICTS[c - 1] for c in code if c}
+    if last:
+        assert {"escaped", "undecided"} <= {S.VERDICTS[c - 1] for c in code if c}
+    else:
+        assert (code == S.RUNNING).any()
+
+
 def test_first_below_compiled_and_numpy_agree(monkeypatch):
     """The convergence test: first sample under delta within each row's valid count."""
     import roa_cli.dde.solve as S
