@@ -75,7 +75,8 @@ class Simulator:
     re-simulated secondary function's numbers depend on its own table only (merging would
     add the other tables' breakpoints to its steps; near the boundary of the domain of
     attraction that alone can flip a verdict). ``chunk_time`` is raised to 50 (it only sets
-    how often the engine hands samples over; the numbers do not depend on it).
+    how often the engine hands samples over; samples, verdicts and decision times do not
+    depend on it, the step counters do: they run to the end of the verdict's chunk).
     """
 
     def __init__(self, system, norm, options, backend: str | None = None, progress=None):

@@ -121,6 +121,38 @@ def test_batch_invariance():
     np.testing.assert_array_equal(perm.x, alone.x)
 
 
+def test_chunk_time_sets_when_not_what():
+    """The chunk length only sets when verdicts are checked: samples, r, verdicts and decision
+    times of the swing study are the same for chunk_time 20, 7 and 50; the step counters run
+    to the end of the verdict's chunk, so they may differ (docs/engine.md, Verdicts)."""
+    import dataclasses
+    import os
+
+    from roa_cli.scan.run import ScanContext
+    from roa_cli.study.load import load_study
+
+    pytest.importorskip("numba")      # the default backend (the numpy one: 20 s here)
+    studies = os.path.join(os.path.dirname(__file__), os.pardir, os.pardir, "studies")
+    ctx = ScanContext.build(load_study(os.path.join(studies, "swing.yaml")), ["constant"])
+    P = np.array([[0.05, 0.01], [1.2, 1.4]])
+    table = ctx.families[0].table(P, nodes_per_unit=ctx.nodes_per_unit[0])
+    runs = {}
+    for ct in (20.0, 7.0, 50.0):
+        opt = dataclasses.replace(ctx.options, t_end=320.0, chunk_time=ct)
+        runs[ct] = integrate(ctx.system, table, opt, ctx.norm, backend="numba")
+    ref = runs[20.0]
+    assert ref[0].verdict == "converged" and ref[1].verdict != "converged"
+    steps = set()
+    for ct, trs in runs.items():
+        for a, b in zip(ref, trs):
+            assert (a.verdict, a.t_decided, a.reason) == (b.verdict, b.t_decided, b.reason)
+            np.testing.assert_array_equal(a.x, b.x)
+            np.testing.assert_array_equal(a.r, b.r)
+            np.testing.assert_array_equal(a.t, b.t)
+        steps.add(trs[0].steps)
+    assert len(steps) > 1          # the counters do depend on it (what the docs say)
+
+
 def test_verdicts_scalar_example_tau1():
     """ex:scalarExample at tau = 1: phi = 1.0 converges, phi = 1.6 blows up in finite time."""
     f = lambda x, xd: -x - xd[0] + x ** 3
