@@ -436,7 +436,7 @@ class TrajectorySet:
         _gather(self._pool_x, self._pool_r, seg_start[picked], cnt, self._out_x, self._out_r, a)
         self._out_len = a + total
         r = seg_rank[picked]
-        firsts = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        firsts = np.concatenate(([0], np.flatnonzero(r[1:] != r[:-1]) + 1))
         pslots = seg_slot[picked[firsts]]
         pcount = np.add.reduceat(cnt, firsts)
         self._out_pieces.append((self._slots.tids[pslots], seg_k0[picked[firsts]], pcount))
