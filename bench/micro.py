@@ -9,6 +9,8 @@
     python bench/micro.py h5-gil          # does h5py release the GIL while it writes?
     python bench/micro.py hypot           # roa_cli.hypot's loop against libm's hypot
     python bench/micro.py window-max      # the compiled window max, with and without NaN
+    python bench/micro.py scan-helpers    # W2-sized calls of the per-chunk helpers, alone
+    python bench/micro.py kernel-calls    # rk4 throughput workload: ns per step, call by call
 
 Each prints the fastest of 5 repetitions. On a shared machine compare numbers from one
 sitting only (alternate the versions being compared).
@@ -238,7 +240,68 @@ def window_max() -> None:
         print(f"window max, {label}: {seconds / (B * m) * 1e9:.1f} ns per value")
 
 
-CASES = {"hypot": hypot, "window-max": window_max, "idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
+def scan_helpers() -> None:
+    """The per-chunk helpers of `roa scan` at W2's sizes (27 rows, chunks of 400 samples),
+    each alone and warm, best of 200 calls: the r(t) push (bench/scan_shares.py measures them
+    inside a run, where caches are cold), the chunk's verdicts, and a bare call of the
+    verdicts' compiled loop (14 arguments): numba's dispatch."""
+    from roa_cli import norms
+    from roa_cli.dde import solve
+    from roa_cli.dde.initial import constant_table
+    from roa_cli.jit import jitted
+
+    rng = np.random.default_rng(1)
+    R, m, dt, tau = 27, 400, 0.05, 20.0
+    norm = norms.QuotientNorm(("a", "b"), tau, (1,), (0,), 2.0)
+    state = norm.sliding_state(norm.initial_window(constant_table(rng.normal(size=(R, 2)), tau),
+                                                   dt))
+    buf = rng.normal(size=(R, 803, 2))
+    samples = buf[:, :m]
+    state.push(samples)
+    print(f"r(t) push, {R} rows x {m} samples: {best_of(lambda: state.push(samples), 200) * 1e6:.0f} us")
+    r = rng.uniform(0.5, 2.0, size=(R, m))
+    valid = np.full(R, m)
+    status = np.zeros(R, dtype=np.int8)
+    t_stop = np.full(R, np.nan)
+    args = (r, valid, status, t_stop, 400, 1e-3, dt, False, 2.0, 2000.0)
+    solve.chunk_verdicts(*args)
+    print(f"chunk_verdicts, {R} rows: {best_of(lambda: solve.chunk_verdicts(*args), 200) * 1e6:.1f} us")
+    fn = jitted(solve._chunk_verdicts_loop)
+    out = (np.empty(R, dtype=np.int8), np.empty(R), np.empty(R, dtype=np.int64), np.empty(R))
+    print(f"bare call of its compiled loop: {best_of(lambda: fn(*args, *out), 200) * 1e6:.1f} us")
+
+
+def kernel_calls() -> None:
+    """The rk4 throughput workload (bench/w1.py rk4-throughput-1t: 10^4 rows in slices of
+    4096, chunks of 5 time units, one thread), every lock-step kernel call timed: rows, first
+    sample, ns per trajectory-step. The first calls of a fresh step-record ring are slow
+    (first touches; with numpy's huge-page madvise, NUMPY_MADVISE_HUGEPAGE unset, also
+    stalls of a few hundred ms at a later call); compare with NUMPY_MADVISE_HUGEPAGE=0."""
+    import w1
+    from roa_cli.dde import lockstep
+
+    calls = []
+    orig = lockstep.LockstepAdvance.__call__
+
+    def timed(self, tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, *rest):
+        t0 = time.perf_counter()
+        out = orig(self, tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, *rest)
+        calls.append((b.t.shape[0], k0, t_chunk, time.perf_counter() - t0))
+        return out
+
+    lockstep.LockstepAdvance.__call__ = timed
+    res = w1.throughput_run(1)
+    lockstep.LockstepAdvance.__call__ = orig
+    dt = 0.05
+    for rows, k0, t_chunk, sec in calls:
+        steps = rows * (t_chunk - k0 * dt) / dt
+        if rows >= 1000 and steps > 0:
+            print(f"{rows:5d} rows from k = {k0:4d}: {sec * 1e3:7.1f} ms, "
+                  f"{sec / steps * 1e9:6.1f} ns per trajectory-step")
+    print(f"kernel: first run {res['kernel_wall']:.2f} s, second {res['steady_kernel_wall']:.2f} s")
+
+
+CASES = {"kernel-calls": kernel_calls, "scan-helpers": scan_helpers, "hypot": hypot, "window-max": window_max, "idle-kernel": idle_kernel, "profile-eval": profile_eval, "sup-push": sup_push,
          "sin": sin, "rhs-tile": rhs_tile, "first-touch": first_touch, "h5-gil": h5_gil}
 
 if __name__ == "__main__":

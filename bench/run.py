@@ -210,6 +210,12 @@ def summarize(results: dict) -> dict:
                 "steps_per_s_per_core": res["total_steps"] / res["wall"] / res["threads"],
                 "kernel_steps_per_s_per_core": res["total_steps"] / res["kernel_wall"]
                 / res["threads"], "peak_rss_mb": res.get("peak_rss_mb")}
+            if res.get("steady_kernel_wall"):
+                through[name]["steady_wall_s"] = res["steady_wall"]
+                through[name]["steady_steps_per_s_per_core"] = (
+                    res["total_steps"] / res["steady_wall"] / res["threads"])
+                through[name]["steady_kernel_steps_per_s_per_core"] = (
+                    res["total_steps"] / res["steady_kernel_wall"] / res["threads"])
     comp = {k: results[k] for k in ("compile-cold", "compile-warm") if k in results}
     return {"rows": rows, "ratios": ratios, "throughput": through, "compile": comp,
             "reference": {"tight_wall_s": ref.get("tight_wall"), "scipy_wall_s": ref.get("wall"),
@@ -283,14 +289,22 @@ def render(doc: dict) -> str:
         lines += ["## Fixed-step rk4 throughput (target >= 1.5e7 trajectory-steps / s / core "
                   "at batches >= 1e4)", "",
                   "| threads | trajectories | steps | wall s | trajectory-steps / s / core | "
-                  "same, kernel only | peak RSS MB |", "| --- | --- | --- | --- | --- | --- | --- |"]
+                  "same, kernel only | second run: wall s | second run: per core | "
+                  "second run: kernel only | peak RSS MB |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for row in s["throughput"].values():
             lines.append(f"| {row['threads']} | {row['trajectories']} | {row['total_steps']} | "
                          f"{row['wall_s']:.2f} | {row['steps_per_s_per_core']:.3g} | "
                          f"{row['kernel_steps_per_s_per_core']:.3g} | "
+                         f"{_fmt(row.get('steady_wall_s'), '.2f')} | "
+                         f"{_fmt(row.get('steady_steps_per_s_per_core'), '.3g')} | "
+                         f"{_fmt(row.get('steady_kernel_steps_per_s_per_core'), '.3g')} | "
                          f"{_fmt(row['peak_rss_mb'], '.0f')} |")
         lines += ["", "Swing system, 100 x 100 constant initial functions on [-0.5, 0.5]^2, "
-                  "t_end = 50, no early verdicts (every trajectory runs 1000 steps).", ""]
+                  "t_end = 50, no early verdicts (every trajectory runs 1000 steps). The "
+                  "second run is the same workload again in the same process: the step-record "
+                  "ring (64 MB) is already in memory, as in a long scan; the first also pays "
+                  "its page faults.", ""]
     if s["compile"]:
         lines += ["## Compilation", ""]
         for key, res in s["compile"].items():

@@ -5,13 +5,14 @@
 
 Runs ``run_scan`` in this process (numba on both cores, the run file in a temporary folder,
 deleted afterwards) with wrappers that add up the wall time of its parts: the kernel calls
-(``NumbaAdvance.__call__``, the lock-step kernel's included), ``integrate`` in all, r(t)
+(``NumbaAdvance.__call__``, the lock-step kernel's included), ``integrate`` in all, its
+per-batch norm window set-up (``norm_window``) and per-chunk verdicts (``chunk_verdicts``), r(t)
 (``_SlidingWindow.push``), the sink (``TrajectorySet.chunk``, ``verdicts``, ``flush``, and
 the time ``flush`` and later writes wait for the background writer), the initial functions
 (``Family.norms``, ``Family.table``), ``Scanner.write_rays`` / ``write_bounds``; and, in the
 writer thread, the sample writes themselves. Parts nest (integrate holds the kernel, r(t) and
 the sink's chunk and verdicts), so the shares do not add up to 100 %. Prints one line per
-part: seconds and share of ``run_scan``, then how many samples r(t) took in how many pushes.
+part: seconds, share of ``run_scan``, calls and time a call, then how many samples r(t) took in how many pushes.
 Not part of ``make test``.
 """
 
@@ -38,6 +39,7 @@ def main(argv=None) -> None:
     from roa_cli.study.load import load_study
 
     acc: dict[str, float] = {}
+    ncalls: dict[str, int] = {}
 
     def wrap(owner, name, label):
         orig = getattr(owner, name)
@@ -48,9 +50,12 @@ def main(argv=None) -> None:
                 return orig(*a, **k)
             finally:
                 acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+                ncalls[label] = ncalls.get(label, 0) + 1
         setattr(owner, name, timed)
 
     wrap(RUN, "integrate", "integrate")
+    wrap(S, "norm_window", "integrate: norm window set-up")
+    wrap(S, "chunk_verdicts", "integrate: chunk_verdicts")
     wrap(kernel.NumbaAdvance, "__call__", "kernel calls")
     wrap(S._SlidingWindow, "push", "r(t) (norm window push)")
     pushes = {"calls": 0, "rows": 0, "samples": 0}
@@ -83,7 +88,9 @@ def main(argv=None) -> None:
         wall = time.perf_counter() - t0
     print(f"{which}: run_scan {wall:.1f} s")
     for label, sec in acc.items():
-        print(f"  {label:34s} {sec:6.1f} s  {100 * sec / wall:5.1f} %")
+        k = ncalls.get(label, 0)
+        print(f"  {label:34s} {sec:6.1f} s  {100 * sec / wall:5.1f} %  {k:6d} calls, "
+              f"{sec / max(k, 1) * 1e6:8.0f} us a call")
     if pushes["calls"]:
         per = acc.get("r(t) (norm window push)", 0.0) / max(pushes["samples"], 1) * 1e9
         print(f"  r(t): {pushes['samples']:.3g} samples in {pushes['calls']} pushes of "

@@ -19,7 +19,8 @@ Configurations (see bench/README.md):
                        the whole grid (roa numba rk45, rtol = atol = 1e-10) to judge
                        disagreements
   rk4-throughput       roa numba rk4 h = 0.05 on a batch of 10^4 (100 x 100 grid), t_end = 50,
-                       no early verdicts: trajectory-steps per second (threads from argv)
+                       no early verdicts: trajectory-steps per second (threads from argv);
+                       run twice in one process (first run, then the steady state)
   compile              roa numba with an empty cache directory: compile time, then the time
                        to load the cache in a second process (run.py does both)
 
@@ -287,12 +288,19 @@ def reference_run():
 
 
 def throughput_run(threads, side=100, t_end=50.0):
+    """The workload twice in this process: the first run (after the 2-trajectory warm-up)
+    also pays the first touch of its step-record ring (64 MB for 4096 rows: page faults,
+    slow and variable in this VM, `python bench/micro.py first-touch`); the second reuses
+    the ring (lockstep's spare buffers) and shows the steady state of a long scan."""
     g = np.linspace(-0.5, 0.5, side)
     p1, p2 = np.meshgrid(g, g, indexing="ij")
     x0 = np.stack([p1.ravel(), p2.ravel()], axis=1)
     res = roa_run("numba", "rk4", threads, x0=x0, t_end=t_end, norm=NoVerdicts())
+    again = roa_run("numba", "rk4", threads, x0=x0, t_end=t_end, norm=NoVerdicts())
     steps = int(np.sum(res["steps"]))
+    assert int(np.sum(again["steps"])) == steps
     return {"wall": res["wall"], "cpu": res["cpu"], "kernel_wall": res["kernel_wall"],
+            "steady_wall": again["wall"], "steady_kernel_wall": again["kernel_wall"],
             "threads": threads, "trajectories": int(x0.shape[0]), "total_steps": steps,
             "t_end": t_end, "warmup": res["warmup"], "compile_log": res["compile_log"]}
 
