@@ -29,6 +29,7 @@ have breakpoints of their own use the row kernel (``solve.select_advance``).
 from __future__ import annotations
 
 import math
+import mmap
 import weakref
 
 import numpy as np
@@ -466,7 +467,8 @@ def _give_spare(flat: np.ndarray) -> None:
 
 def _record_buffer(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """An uninitialised float64 array of ``shape`` (the ring is written before it is read)
-    and the flat buffer it lives in, from a spare buffer where one is large enough."""
+    and the flat buffer it lives in, from a spare buffer where one is large enough, else a
+    fresh one without transparent huge pages (:func:`_fresh_buffer`)."""
     size = int(np.prod(shape))
     for i, spare in enumerate(_SPARE):
         if spare.size >= size:
@@ -475,8 +477,34 @@ def _record_buffer(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
             except IndexError:      # taken meanwhile by another thread
                 break
             return flat[:size].reshape(shape), flat
-    flat = np.empty(size)
+    flat = _fresh_buffer(size)
     return flat.reshape(shape), flat
+
+
+#: fresh rings from this size on (bytes) get their own mapping with MADV_NOHUGEPAGE
+NO_HUGE_PAGES_FROM = 4 << 20
+
+
+def _fresh_buffer(size: int) -> np.ndarray:
+    """A new float64 buffer of ``size`` values for a step-record ring. numpy asks for
+    transparent huge pages on arrays of 4 MB and more; the kernel first touches a ring bit
+    by bit over its first steps, inside the compiled loop, and where the operating system
+    has to compact memory to find a huge page such a touch stalls: on this project's VM one
+    call of 100 steps on 4096 rows took 305 ms instead of 35 (`python bench/micro.py
+    kernel-calls`), and the first run of the rk4 throughput workload 1.33 - 1.38 s in the
+    kernel against 0.90 - 0.97 s with NUMPY_MADVISE_HUGEPAGE=0. A ring is used sequentially,
+    so ordinary pages cost it nothing once touched (the second runs: 0.68 - 0.82 s either
+    way). Where anonymous mmap or MADV_NOHUGEPAGE is not available this is np.empty."""
+    nbytes = int(size) * 8
+    advice = getattr(mmap, "MADV_NOHUGEPAGE", None)
+    if nbytes < NO_HUGE_PAGES_FROM or advice is None:
+        return np.empty(size)
+    try:
+        region = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE)   # anonymous, not shared
+        region.madvise(advice)
+    except (OSError, ValueError, AttributeError):
+        return np.empty(size)
+    return np.frombuffer(region, dtype=np.float64, count=size)  # keeps the mapping alive
 
 
 class TileHistory:

@@ -196,3 +196,44 @@ def test_spare_buffers_are_reused_not_shared():
             for _ in range(lockstep.SPARE_MAX + 2)]
     del b, c, more
     assert len(lockstep._SPARE) == lockstep.SPARE_MAX     # memory held is bounded
+
+
+def _vm_flags(addr: int):
+    """The VmFlags of the mapping of this process that holds ``addr`` (Linux), or None."""
+    try:
+        lines = open("/proc/self/smaps").read().splitlines()
+    except OSError:
+        return None
+    inside = False
+    for line in lines:
+        head = line.split()[0]
+        if "-" in head and all(c in "0123456789abcdef-" for c in head):
+            lo, hi = (int(x, 16) for x in head.split("-"))
+            inside = lo <= addr < hi
+        elif inside and line.startswith("VmFlags:"):
+            return line.split()[1:]
+    return None
+
+
+def test_fresh_rings_avoid_transparent_huge_pages(monkeypatch):
+    """A fresh ring of 4 MB or more is its own mapping advised MADV_NOHUGEPAGE (first touches
+    inside the kernel must not wait for huge-page compaction); smaller ones and platforms
+    without the advice are plain arrays; either way a writable float64 buffer."""
+    import mmap
+
+    big = lockstep._fresh_buffer(1 << 20)            # 8 MB
+    small = lockstep._fresh_buffer(1000)
+    for a in (big, small):
+        assert a.dtype == np.float64 and a.flags.writeable and a.flags.c_contiguous
+        a[:] = 2.5
+        assert a.sum() == 2.5 * a.size
+    assert big.size == 1 << 20 and small.size == 1000
+    if hasattr(mmap, "MADV_NOHUGEPAGE"):
+        assert isinstance(big.base, memoryview)
+        flags = _vm_flags(big.ctypes.data)
+        if flags is not None:
+            assert "nh" in flags, flags
+    assert small.base is None
+    monkeypatch.delattr(mmap, "MADV_NOHUGEPAGE", raising=False)
+    plain = lockstep._fresh_buffer(1 << 20)
+    assert plain.base is None and plain.size == 1 << 20
