@@ -256,6 +256,7 @@ def chunk_verdicts(r: np.ndarray, valid: np.ndarray, status: np.ndarray, t_stop:
            bool(last), float(escaped_above), float(t_end), out.code, out.t_dec, out.counts,
            out.r_end)
         return out
+    valid = np.asarray(valid, dtype=np.int64)
     first = first_below(r, valid, delta)
     conv = first >= 0
     code = np.zeros(R, dtype=np.int8)
