@@ -110,6 +110,8 @@ def _stage_loop(x, r, counts, slots, px, pr, at, buffered, flush, starts, full):
     R = counts.shape[0]
     n = px.shape[1]
     total = 0
+    if x.shape[2] != n:
+        return total, -1
     for i in range(R):
         if counts[i] <= 0 or counts[i] > x.shape[1] or counts[i] > r.shape[1]:
             return total, -1
