@@ -229,10 +229,14 @@ def test_fresh_rings_avoid_transparent_huge_pages(monkeypatch):
         assert a.sum() == 2.5 * a.size
     assert big.size == 1 << 20 and small.size == 1000
     if hasattr(mmap, "MADV_NOHUGEPAGE"):
-        assert isinstance(big.base, memoryview)
-        flags = _vm_flags(big.ctypes.data)
-        if flags is not None:
-            assert "nh" in flags, flags
+        if isinstance(big.base, memoryview):
+            flags = _vm_flags(big.ctypes.data)
+            if flags is not None:
+                assert "nh" in flags, flags
+        else:       # the fallback: only where this kernel refuses the advice
+            region = mmap.mmap(-1, 1 << 23, flags=mmap.MAP_PRIVATE)
+            with pytest.raises(OSError):
+                region.madvise(mmap.MADV_NOHUGEPAGE)
     assert small.base is None
     monkeypatch.delattr(mmap, "MADV_NOHUGEPAGE", raising=False)
     plain = lockstep._fresh_buffer(1 << 20)
