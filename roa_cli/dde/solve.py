@@ -155,24 +155,10 @@ class _SlidingWindow:
         self.state = self.state.rows(index)
 
 
-def _first_below_loop(r, valid, delta):
-    """For each row i, the first k < valid[i] with r[i, k] < delta, or -1."""
-    out = np.full(r.shape[0], -1, dtype=np.int64)
-    for i in range(r.shape[0]):
-        for k in range(min(valid[i], r.shape[1])):
-            if r[i, k] < delta:
-                out[i] = k
-                break
-    return out
-
-
 def first_below(r: np.ndarray, valid: np.ndarray, delta: float) -> np.ndarray:
     """(R,) the first sample k < valid[i] of each row with r(t_k) < delta (the convergence
-    test), -1 where there is none. Compiled where numba is installed (one pass that stops at
-    the first hit), else numpy; the same result either way."""
-    fn = jitted(_first_below_loop)
-    if fn is not None and r.dtype == np.float64:
-        return fn(r, np.ascontiguousarray(valid, dtype=np.int64), float(delta))
+    test), -1 where there is none: numpy, for chunk_verdicts without numba (its compiled
+    pass does the same test row by row)."""
     below = (r < delta) & (np.arange(r.shape[1])[None, :] < valid[:, None])
     return np.where(below.any(axis=1), below.argmax(axis=1), -1)
 
@@ -201,8 +187,7 @@ class ChunkVerdicts:
 
 def _chunk_verdicts_loop(r, valid, status, t_stop, k0, delta, dt, last, escaped_above, t_end,
                          code, t_dec, counts, r_end):
-    """chunk_verdicts in one pass over the rows; returns how many rows were decided."""
-    done = 0
+    """chunk_verdicts in one pass over the rows."""
     m = r.shape[1]
     for i in range(r.shape[0]):
         v = valid[i]
@@ -231,9 +216,6 @@ def _chunk_verdicts_loop(r, valid, status, t_stop, k0, delta, dt, last, escaped_
             c = _ESCAPED if re >= escaped_above else _UNDECIDED
             t_dec[i] = t_end
         code[i] = c
-        if c != RUNNING:
-            done += 1
-    return done
 
 
 def chunk_verdicts(r: np.ndarray, valid: np.ndarray, status: np.ndarray, t_stop: np.ndarray,

@@ -326,7 +326,8 @@ def test_chunk_verdicts_compiled_and_numpy_agree(monkeypatch, last):
 
 
 def test_first_below_compiled_and_numpy_agree(monkeypatch):
-    """The convergence test: first sample under delta within each row's valid count."""
+    """The convergence test: first sample under delta within each row's valid count. The
+    compiled one is chunk_verdicts' pass (rows converged there keep first + 1 samples)."""
     import roa_cli.dde.solve as S
 
     rng = np.random.default_rng(3)
@@ -337,7 +338,10 @@ def test_first_below_compiled_and_numpy_agree(monkeypatch):
     r[7, :] = 0.01
     valid = rng.integers(-2, 40, size=200)
     valid[7] = 0                     # nothing valid: no hit although every value is small
-    compiled = S.first_below(r, valid, 0.1)
+    pytest.importorskip("numba")
+    cv = S.chunk_verdicts(r, valid, np.zeros(200, dtype=np.int8), np.full(200, np.nan), 0, 0.1,
+                          0.05, False, 2.0, 10.0)
+    compiled = np.where(cv.code == S.VERDICTS.index("converged") + 1, cv.counts - 1, -1)
     monkeypatch.setattr(S, "jitted", lambda fn: None)
     numpy_ = S.first_below(r, valid, 0.1)
     assert compiled.dtype.kind == "i" and np.array_equal(compiled, numpy_)
