@@ -2,6 +2,7 @@
 
     python bench/tile_harness.py                     # base against every variant
     python bench/tile_harness.py base noscatter --reps 15 --rows 4096
+    python bench/tile_harness.py base narrow --cold --threads 2   # 512- against 256-bit vectors
 
 The rk4 throughput workload (bench/w1.py, rk4-throughput: the swing study, constant initial
 functions on a grid, h = 0.05, no early verdicts) runs to its chunk that starts at ``--t``
@@ -72,9 +73,33 @@ def capture(rows: int, t_from: float):
     return got["spec"], got["L"], got["args"], got["steps"]
 
 
+def narrow_kernel(spec, L, args):
+    """The kernel as it is, but the tile stepper and rhs_tile compiled with numba's default
+    pipeline instead of roa_cli.jit.wide_vectors: 256-bit vectors on AVX-512 CPUs, as before
+    2026-12-17 (docs/profile.md, 512-bit vectors)."""
+    import w1
+    from roa_cli.dde import lockstep
+    from roa_cli.expr import codegen
+
+    system, _ = w1.roa_setup()
+    rhs = codegen.compile_source(codegen.rhs_tile_source(system), "rhs_tile", ("w",))
+    codegen.warm(rhs, np.zeros(codegen.tile_layout(system.n, system.K)["size"]))
+    saved = lockstep.wide_vectors
+    lockstep.wide_vectors = lambda: None
+    lockstep._TILES.clear()
+    try:
+        kern = lockstep.prepare_tiles(spec, L, args)
+    finally:
+        lockstep.wide_vectors = saved
+        lockstep._TILES.clear()
+    return lambda _rhs, *a: kern(rhs, *a)
+
+
 def variant_kernel(name: str, spec, L, args):
     from roa_cli.dde import lockstep
 
+    if name == "narrow":
+        return narrow_kernel(spec, L, args)
     folder = Path(tempfile.mkdtemp(prefix="roa-th-"))
     (folder / f"th_{name}.py").write_text(KV.variant_source(name, "lockstep"))
     sys.path.insert(0, str(folder))
@@ -91,7 +116,8 @@ def variant_kernel(name: str, spec, L, args):
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("variants", nargs="*", help="variants of bench/kernel_variants.py")
+    ap.add_argument("variants", nargs="*", help="variants of bench/kernel_variants.py, or "
+                    "narrow (the kernel compiled for 256-bit vectors)")
     ap.add_argument("--reps", type=int, default=11)
     ap.add_argument("--rows", type=int, default=4096)
     ap.add_argument("--t", type=float, default=25.0, help="start of the captured chunk")

@@ -238,7 +238,7 @@ class System:
         for bit; for the lock-step fixed-step kernel (roa_cli.dde.lockstep)."""
         size = codegen.tile_layout(self.n, self.K)["size"]
         return self._kernel("rhs_tile", codegen.rhs_tile_source, ("w",),
-                            lambda: (np.zeros(size),))
+                            lambda: (np.zeros(size),), wide=True)
 
     def numba_jac(self) -> Callable:
         """The njit kernel ``jac(x, xd, A0, A)`` (A0 (n, n), A (K, n, n), all entries set)."""
@@ -247,17 +247,18 @@ class System:
                                      np.zeros((self.n, self.n)),
                                      np.zeros((self.K, self.n, self.n))))
 
-    def _kernel(self, name, make_source, params, dummy) -> Callable:
+    def _kernel(self, name, make_source, params, dummy, wide: bool = False) -> Callable:
         hit = self._numba.get(name)
         if hit is None:
             source = make_source(self)
-            hit = codegen.compile_source(source, name, params)
+            hit = codegen.compile_source(source, name, params, wide=wide)
             try:
                 seconds = codegen.warm(hit, *dummy())
             except Exception as exc:   # a disk cache entry that cannot be loaded: recompile
                 log.warning("numba cache for %s unusable (%s); compiling without it", name,
                             exc)
-                hit = codegen.compile_source(source, name, params, disk_cache=False)
+                hit = codegen.compile_source(source, name, params, disk_cache=False,
+                                             wide=wide)
                 seconds = codegen.warm(hit, *dummy())
             log.debug("numba %s for %s ready in %.2f s", name, self.states, seconds)
             self._numba[name] = hit

@@ -518,16 +518,19 @@ def _scratch_types():
     return (m, v, v, v, m, m, v, _nbt.int64[::1])
 
 
-def _compiled(py, sig, parallel: bool):
+def _compiled(py, sig, parallel: bool, pipeline_class=None):
     """njit(sig) with the disk cache (falls back to a per-process compile where there is no
-    writable cache location); returns (dispatcher, seconds, cache_hit)."""
+    writable cache location); returns (dispatcher, seconds, cache_hit). ``pipeline_class``:
+    numba's compiler class (roa_cli.jit.wide_vectors for lane loops), default numba's."""
     t0 = time.perf_counter()
+    kw = {} if pipeline_class is None else {"pipeline_class": pipeline_class}
     with warnings.catch_warnings():   # "first-class function type is experimental"
         warnings.simplefilter("ignore", numba.NumbaExperimentalFeatureWarning)
         try:
-            disp = numba.njit(sig, parallel=parallel, cache=True, error_model="numpy")(py)
+            disp = numba.njit(sig, parallel=parallel, cache=True, error_model="numpy",
+                              **kw)(py)
         except RuntimeError:
-            disp = numba.njit(sig, parallel=parallel, error_model="numpy")(py)
+            disp = numba.njit(sig, parallel=parallel, error_model="numpy", **kw)(py)
     stats = getattr(disp, "stats", None)
     hit = bool(stats is not None and sum(stats.cache_hits.values()))
     return disp, time.perf_counter() - t0, hit

@@ -39,6 +39,7 @@ from roa_cli.dde.kernel import (F_CAP, F_DT, F_HFIX, F_TAUMAX, F_TCHUNK, I_K0, I
                                 _compiled, _FunctionPointer, _log_compile, entry_point,
                                 kernel_spec, numba, table_weights)
 from roa_cli.errors import IntegrationError
+from roa_cli.jit import wide_vectors
 
 try:
     from numba import types as _nbt
@@ -414,7 +415,8 @@ def prepare_tiles(spec: tuple, L: int, args: tuple):
     if hit is not None:
         return hit
     tile_sig = _nbt.int64(rhs_tile_type(), _nbt.int64, *types)
-    fn, seconds, cached = _compiled(py, tile_sig, parallel=False)
+    # the lane loops as 512-bit vectors where the CPU has them (roa_cli.jit.wide_vectors)
+    fn, seconds, cached = _compiled(py, tile_sig, parallel=False, pipeline_class=wide_vectors())
     _log_compile("tile stepper", spec, seconds, cached)
     dkey = ("tile driver", types)
     driver = _TILES.get(dkey)

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from roa_cli.errors import RoaError
+from roa_cli.jit import VECTOR_BITS, wide_vectors
 from roa_cli.expr import vmath
 from roa_cli.expr.compile import lower
 from roa_cli.expr.nodes import FUNCTIONS, Delayed, Node
@@ -317,10 +318,13 @@ _COMPILED: dict[tuple[str, bool], Callable] = {}
 
 
 def compile_source(source: str, name: str, params: Sequence[str], *,
-                   disk_cache: bool = True) -> Callable:
+                   disk_cache: bool = True, wide: bool = False) -> Callable:
     """The numba dispatcher of a generated function (per-process and, unless ``disk_cache``
-    is false or :func:`cache_dir` is None, disk cached)."""
-    digest = hashlib.sha256(f"roa codegen {CODEGEN_VERSION} vmath {vmath.source_digest()}\n"
+    is false or :func:`cache_dir` is None, disk cached). ``wide``: compiled with
+    roa_cli.jit.wide_vectors (512-bit vectors for lane loops, where the CPU has them)."""
+    pipeline = wide_vectors() if wide else None
+    digest = hashlib.sha256(f"roa codegen {CODEGEN_VERSION} vmath {vmath.source_digest()}"
+                            f" wide {VECTOR_BITS if wide else 0}\n"
                             f"{source}".encode()).hexdigest()
     hit = _COMPILED.get((digest, disk_cache))
     if hit is not None:
@@ -344,8 +348,9 @@ def compile_source(source: str, name: str, params: Sequence[str], *,
     # vmath's sin 6.5 ns instead of 9.4 here (`python bench/micro.py sin`), as accurate
     # (tests/expr/test_vmath.py tests both forms);
     # the scalar and the tile forms of a kernel are contracted alike (tested bit for bit)
+    kw = {} if pipeline is None else {"pipeline_class": pipeline}
     dispatcher = numba.njit(cache=filename is not None, error_model="numpy",
-                            fastmath=FASTMATH)(func)
+                            fastmath=FASTMATH, **kw)(func)
     _COMPILED[(digest, disk_cache)] = dispatcher
     return dispatcher
 
