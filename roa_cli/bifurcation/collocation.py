@@ -52,6 +52,7 @@ import scipy.sparse.linalg as spla
 from numpy.polynomial import legendre as npleg
 
 from roa_cli.errors import RoaError
+from roa_cli.jit import jitted
 
 log = logging.getLogger(__name__)
 
@@ -193,13 +194,48 @@ class Profile:
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """z(s) for s (N,) (any real s, periodic): (N, n)."""
-        _, B, Zl = self._local(np.atleast_1d(s), derivative=False)
-        return np.einsum("nj,njk->nk", B, Zl)
+        return self._evaluate(s, derivative=False)
 
     def derivative(self, s: np.ndarray) -> np.ndarray:
         """z'(s) (derivative in normalised time; one-sided from the right at mesh points)."""
-        i, dB, Zl = self._local(np.atleast_1d(s), derivative=True)
-        return np.einsum("nj,njk->nk", dB, Zl) / self.mesh.h[i][:, None]
+        return self._evaluate(s, derivative=True)
+
+    def _evaluate(self, s, derivative: bool) -> np.ndarray:
+        """z(s) or z'(s): one compiled pass over the points where numba is installed (the
+        orbit norms evaluate profiles at millions of points: W5 of issue 8 spent a third of
+        its time in the numpy form's gathers), else :meth:`_evaluate_numpy`. The two agree
+        to rounding (the same formulas, summed in another order; tests/bifurcation/
+        test_collocation.py)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        fn = jitted(_profile_loop)
+        if fn is None or s.ndim != 1:
+            return self._evaluate_numpy(s, derivative)
+        out = np.empty((s.size, self.n))
+        fn(self.mesh.points, self.mesh.h, self._coefficients(derivative),
+           np.ascontiguousarray(s), derivative, out)
+        return out
+
+    def _coefficients(self, derivative: bool) -> np.ndarray:
+        """Per interval the Legendre coefficients (in x = 2u - 1) of z, or of dz/du:
+        (L, m + 1, n) or (L, m, n); computed once per profile (its values never change)."""
+        cache = self.__dict__.get("_legendre")
+        if cache is None:
+            cache = {}
+            object.__setattr__(self, "_legendre", cache)
+        Q = cache.get(derivative)
+        if Q is None:
+            basis_ = self.mesh.basis
+            C = basis_.Cd if derivative else basis_.C
+            Zl = np.asarray(self.values, dtype=float)[self.mesh.node_index]   # (L, m + 1, n)
+            Q = cache[derivative] = np.ascontiguousarray(np.einsum("kj,ljc->lkc", C, Zl))
+        return Q
+
+    def _evaluate_numpy(self, s, derivative: bool) -> np.ndarray:
+        """The numpy form of :meth:`_evaluate` (basis values and the intervals' node values
+        for every point, then one einsum)."""
+        i, B, Zl = self._local(np.atleast_1d(s), derivative=derivative)
+        z = np.einsum("nj,njk->nk", B, Zl)
+        return z / self.mesh.h[i][:, None] if derivative else z
 
     def on(self, mesh: Mesh) -> "Profile":
         """The same function interpolated onto another mesh (exact if it is representable)."""
@@ -217,6 +253,57 @@ class Profile:
     def samples(self, count: int) -> np.ndarray:
         """z at ``count`` equally spaced phases s = k / count: (count, n)."""
         return self(np.arange(count) / count)
+
+
+def _profile_loop(points, h, Q, s, derivative, out):
+    """out[p] = z(s[p]) (or z'(s[p])) for a :class:`Profile`, written for numba: per point
+    the interval i (Mesh.locate: s mod 1, the last mesh point <= s, u clipped to [0, 1]) and
+    sum_k P_k(2u - 1) Q[i, k] (Legendre polynomials by their three-term recurrence; Q the
+    intervals' Legendre coefficients, Profile._coefficients), divided by h_i for z'. A NaN
+    s gives NaN."""
+    L = h.shape[0]
+    K = Q.shape[1]
+    n = Q.shape[2]
+    A = np.empty(K)                         # P_k = A_k x P_{k-1} - B_k P_{k-2}
+    B = np.empty(K)
+    for k in range(2, K):
+        A[k] = (2.0 * k - 1.0) / k
+        B[k] = (k - 1.0) / k
+    for p in range(s.shape[0]):
+        v = s[p] % 1.0
+        if v != v:
+            for c in range(n):
+                out[p, c] = np.nan
+            continue
+        lo = 0
+        hi = points.shape[0]
+        while lo < hi:                      # searchsorted(points, v, side="right")
+            mid = (lo + hi) >> 1
+            if points[mid] <= v:
+                lo = mid + 1
+            else:
+                hi = mid
+        i = min(max(lo - 1, 0), L - 1)
+        u = (v - points[i]) / h[i]
+        u = min(max(u, 0.0), 1.0)
+        x = 2.0 * u - 1.0
+        scale = 1.0 / h[i] if derivative else 1.0
+        for c in range(n):
+            out[p, c] = Q[i, 0, c]
+        if K > 1:
+            for c in range(n):
+                out[p, c] += x * Q[i, 1, c]
+        p0 = 1.0
+        p1 = x
+        for k in range(2, K):
+            p2 = A[k] * x * p1 - B[k] * p0
+            for c in range(n):
+                out[p, c] += p2 * Q[i, k, c]
+            p0 = p1
+            p1 = p2
+        if derivative:
+            for c in range(n):
+                out[p, c] *= scale
 
 
 def error_monitor(profile: Profile) -> tuple[np.ndarray, float]:

@@ -93,6 +93,35 @@ def test_mesh_rejects_bad_points_and_locates_mod_one():
     assert mesh.nodes.size == 6 and mesh.node_index[-1, -1] == 0
 
 
+@pytest.mark.parametrize("m", [1, 2, 4, 7, 15])
+def test_compiled_profile_evaluation_matches_the_numpy_form(m):
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(m)
+    mesh = co.Mesh(np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, 23)])), m)
+    prof = co.Profile(mesh, rng.normal(size=(mesh.size, 3)))
+    # any real s (periodic), mesh points (z' one-sided from the right: a wrong interval
+    # there is an O(1) error), nodes, the ends, a tiny negative s (mod 1 rounds it to 1)
+    s = np.concatenate([rng.uniform(-3.0, 3.0, 4000), mesh.points, mesh.points - 1.0,
+                        mesh.nodes, [-0.0, 1.0, -1e-20, 1e6 + 0.25]])
+    for derivative in (False, True):
+        fast = prof._evaluate(s, derivative)
+        ref = prof._evaluate_numpy(s, derivative)
+        scale = 1.0 + np.abs(ref).max()
+        # the same formulas summed in another order: rounding, growing with m for z'
+        assert np.max(np.abs(fast - ref)) <= 1e-13 * scale * m ** 2
+    assert np.all(np.isnan(prof(np.array([np.nan, np.inf]))))
+    assert prof(np.array([0.3])).shape == (1, 3) and prof(0.3).shape == (1, 3)
+
+
+def test_profile_evaluation_without_numba_is_the_numpy_form(monkeypatch):
+    mesh = co.Mesh.uniform(9, 4)
+    prof = cos_profile(mesh, extra=0.3)
+    s = np.linspace(-1.0, 2.0, 301)
+    monkeypatch.setattr(co, "jitted", lambda fn: None)
+    assert np.array_equal(prof(s), prof._evaluate_numpy(s, False))
+    assert np.array_equal(prof.derivative(s), prof._evaluate_numpy(s, True))
+
+
 def test_error_monitor_estimates_the_next_derivative():
     m, L = 4, 64
     mesh = co.Mesh.uniform(L, m)
