@@ -1,9 +1,9 @@
 """The ``roa`` command group (console script ``roa = roa_cli.cli.main:main``).
 
 One module per command under roa_cli/cli/; registering one is one line of ``COMMANDS`` below.
-A command's module is imported only when that command runs (or when ``roa --help`` lists
-them): importing all of them pulls in scipy for ``bifurcate`` and costs 1.6-2.4 s of every
-``roa scan`` on a 2-core machine.
+A command's module is imported only when that command runs (``roa --help`` lists them from
+``SUMMARIES``): importing all of them pulls in scipy for ``bifurcate`` and costs 1.6-2.4 s of
+every ``roa scan`` on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -26,6 +26,26 @@ COMMANDS = {
     "sweep": "roa_cli.cli.sweep:sweep",
 }
 
+#: the first sentence of each command's help, which ``roa --help`` lists without importing
+#: the command (importing all of them took 3.5 s); tests/cli/test_main.py checks that each
+#: is the command's own
+SUMMARIES = {
+    "validate": "Parse and check STUDY; print what was understood.",
+    "bifurcate": "Equilibria, stability along the parameter, Hopf points and the periodic "
+                 "orbits that start at them of STUDY (its 'bifurcation:' section); results "
+                 "go to RUN.h5 (group /bifurcation).",
+    "scan": "Simulate the study's primary families; store every trajectory; print R_hat.",
+    "report": "Every bound in RUN.h5 with its source and status, the combined R_hat (the "
+              "smallest verified bound) and, with --plots, the paper's figures.",
+    "test": "Simulate one initial function of STUDY: converged or not, ||phi||_X, when it "
+            "was decided.",
+    "secondary": "Secondary initial functions from the trajectories stored in RUN.h5; print "
+                 "R_hat_T.",
+    "compare": "Bounds of several run files (systems or configurations) side by side.",
+    "sweep": "Bounds on the radius of attraction at every value of the study's sweep "
+             "parameter.",
+}
+
 
 class LazyGroup(click.Group):
     """A click group that imports a command's module on first use (click's documented
@@ -37,6 +57,26 @@ class LazyGroup(click.Group):
 
     def list_commands(self, ctx):
         return list(self.lazy) + sorted(set(self.commands) - set(self.lazy))
+
+    def format_commands(self, ctx, formatter):
+        """The command list of ``--help`` from :data:`SUMMARIES`, shortened as click shortens
+        a command's help, without importing any command (commands not in SUMMARIES, added
+        with add_command, are asked for their own)."""
+        names = self.list_commands(ctx)
+        if not names:
+            return
+        limit = formatter.width - 6 - max(len(name) for name in names)
+        rows = []
+        for name in names:
+            if name in SUMMARIES and name not in self.commands:
+                summary = click.Command(name, help=SUMMARIES[name])   # click's shortening
+                rows.append((name, summary.get_short_help_str(limit)))
+                continue
+            command = self.get_command(ctx, name)
+            if command is not None and not command.hidden:
+                rows.append((name, command.get_short_help_str(limit)))
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def get_command(self, ctx, name):
         if name in self.lazy and name not in self.commands:

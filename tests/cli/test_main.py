@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 from click.testing import CliRunner
 
-from roa_cli.cli.main import COMMANDS, main
+from roa_cli.cli.main import COMMANDS, SUMMARIES, main
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -26,6 +26,25 @@ def test_help_lists_every_command():
     assert result.exit_code == 0
     for name in COMMANDS:
         assert f"  {name} " in result.output
+
+
+def test_help_summaries_are_the_commands_own():
+    assert list(SUMMARIES) == list(COMMANDS)
+    ctx = click.Context(main)
+    for name in COMMANDS:
+        command = main.get_command(ctx, name)
+        for limit in (30, 45, 80, 1000):
+            summary = click.Command(name, help=SUMMARIES[name])
+            assert (summary.get_short_help_str(limit)
+                    == command.get_short_help_str(limit)), (name, limit)
+
+
+def test_help_imports_no_command_module():
+    mods = _imported_after(
+        "from roa_cli.cli.main import main\n"
+        "try:\n    main(['--help'])\n"
+        "except SystemExit as e:\n    assert e.code == 0, e.code")
+    assert not any(m.startswith("roa_cli.cli.") and m != "roa_cli.cli.main" for m in mods)
 
 
 def test_unknown_command_is_a_usage_error():
