@@ -442,9 +442,12 @@ def ring_records(tau_max: float, h: float, bps: np.ndarray, cap: float) -> int:
     at t + c h - tau_max. Steps are h long except where they land on a breakpoint (then up
     to 1.1 h, or shorter: one extra record per breakpoint), so a window of tau_max + 2.2 h
     holds at most its length / h + 2 steps plus its breakpoints; rounded up to a power of
-    two. ``cap`` bounds h (it is min(h_fixed, cap) already)."""
+    two. ``cap`` bounds h (it is min(h_fixed, cap) already). ``bps`` may hold every row's
+    breakpoints (rows, P): a time counts once, however many rows share it (counted per row,
+    4096 rows with the same three breakpoints asked for 16384 records instead of 512: a 2 GB
+    ring for 64 MB of records)."""
     b = np.asarray(bps, dtype=float).ravel()
-    b = b[np.isfinite(b)]
+    b = np.unique(b[np.isfinite(b)])
     width = tau_max + 2.2 * h
     most = 0
     if b.size:

@@ -154,6 +154,11 @@ def test_ring_covers_the_delay_window():
     # many breakpoints inside one window need one record each
     many = np.arange(0.01, 20.0, 0.1)[None, :]
     assert ring_records(20.0, 0.05, many, 20.0) >= 400 + many.size
+    # every row's copy of the same breakpoints counts once (the driver passes all rows')
+    assert M == 512
+    assert ring_records(20.0, 0.05, np.tile([[20.0, 40.0, 60.0]], (4096, 1)), 20.0) == M
+    assert ring_records(20.0, 0.05, np.tile(many, (64, 1)), 20.0) \
+        == ring_records(20.0, 0.05, many, 20.0)
 
 
 def test_keep_and_repack_move_every_live_lane():
