@@ -67,13 +67,20 @@ def idle_kernel() -> None:
 
 
 def profile_eval() -> None:
+    """A periodic-orbit profile (40 intervals, degree 4, 2 states) at 9000 points, as one
+    orbit-norm evaluation of W5 asks: random phases, and 18 runs of 500 consecutive ones (the
+    windows of orbits.sampled_min_state_norm); the compiled pass against the numpy form."""
     from roa_cli.bifurcation import collocation as co
 
     mesh = co.Mesh.uniform(40, 4)
     rng = np.random.default_rng(0)
     p = co.Profile(mesh, rng.normal(size=(mesh.size, 2)))
-    s = rng.uniform(0.0, 1.0, 100_000)
-    print(f"Profile at 1e5 points {best_of(lambda: p(s)) * 1e3:.1f} ms")
+    runs = (np.arange(18)[:, None] * 0.37 + np.arange(500)[None, :] / 2048 - 2.7).ravel()
+    for label, s in (("random", rng.uniform(0.0, 1.0, 9000)), ("in runs", runs)):
+        for form, f in (("compiled", lambda: p(s)),
+                        ("numpy", lambda: p._evaluate_numpy(s, False))):
+            f()
+            print(f"Profile at 9000 points, {label}, {form}: {best_of(f, number=20) * 1e3:.2f} ms")
 
 
 def sup_push() -> None:
