@@ -10,9 +10,10 @@ tile's 64 lanes (the lock-step tile stepper, the generated ``rhs_tile``): numba'
 pipeline, except that each function it compiles asks LLVM for vectors of
 :data:`VECTOR_BITS` bits. On AVX-512 CPUs (Skylake-SP and later Xeons, as the project's
 machine) LLVM's CPU model otherwise prefers 256-bit vectors: the lane loops ran on 4
-doubles where the registers hold 8. Measured here (docs/profile.md, "512-bit vectors"):
-vmath's sin in a lane loop 6.7 -> 3.5 ns, the rk4 throughput workload's kernel on two
-threads 1.3 to 1.4 times faster. The same preference for the whole process (numba's
+doubles where the registers hold 8. Measured here (docs/profile.md, Later changes
+2026-12-17 04:00): vmath's sin in a lane loop 6.7 -> 3.5 ns; the rk4 throughput workload's
+kernel 1.25 to 1.6 times faster on one thread, 1.0 to 1.4 on two (where the two threads wait
+on memory, wider arithmetic gains nothing). The same preference for the whole process (numba's
 NUMBA_CPU_FEATURES with ``-prefer-256-bit``) made the adaptive row kernel 25 to 40 % slower
 (its short loops and stack clears became 512-bit code), hence per function. Each lane's
 operations are the same in the same order, so the numbers are the same bit for bit
@@ -21,6 +22,8 @@ operations are the same in the same order, so the numbers are the same bit for b
 """
 
 from __future__ import annotations
+
+import logging
 
 _JITTED: dict = {}
 
@@ -46,11 +49,18 @@ def jitted(fn):
 
 def wide_vectors():
     """The numba compiler class (``njit(pipeline_class=...)``) whose functions carry the LLVM
-    attribute ``"prefer-vector-width"="512"``; None where numba is not installed."""
+    attribute ``"prefer-vector-width"="512"``; None (numba's default pipeline: the same
+    numbers, slower on AVX-512) where numba is not installed or its internals that this
+    uses have changed (logged once)."""
     if not _PIPELINE:
         try:
             _PIPELINE.append(_build_pipeline())
         except ImportError:   # pragma: no cover - numba missing
+            _PIPELINE.append(None)
+        except (AttributeError, TypeError, RuntimeError) as exc:   # pragma: no cover
+            logging.getLogger(__name__).warning(
+                "512-bit lane loops unavailable with this numba (%s); using its default "
+                "pipeline", exc)
             _PIPELINE.append(None)
     return _PIPELINE[0]
 
