@@ -408,7 +408,6 @@ class PeriodicBVP:
         b = mesh.basis
         N = mesh.size
         n = self.n
-        iv = mesh.colloc_interval
         Zl = profile.values[mesh.node_index]            # (L, m + 1, n)
         x = np.einsum("qj,ljk->lqk", b.P, Zl).reshape(N, n)
         dx = (np.einsum("qj,ljk->lqk", b.D, Zl) / mesh.h[:, None, None]).reshape(N, n)
@@ -441,7 +440,6 @@ class PeriodicBVP:
             raise CollocationError(f"the period must be positive, got {T:.6g}")
         d = self.linear_data(mesh, profile, T, p)
         N = mesh.size
-        m = mesh.degree
         b = mesh.basis
         R = np.empty(N * n + 1)
         R[:N * n] = (d["dx"] - T * d["f"]).ravel()

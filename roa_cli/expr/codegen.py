@@ -43,10 +43,10 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from roa_cli.errors import RoaError
-from roa_cli.jit import VECTOR_BITS, wide_vectors
 from roa_cli.expr import vmath
 from roa_cli.expr.compile import lower
 from roa_cli.expr.nodes import FUNCTIONS, Delayed, Node
+from roa_cli.jit import VECTOR_BITS, wide_vectors
 
 log = logging.getLogger(__name__)
 
