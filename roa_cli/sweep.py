@@ -47,14 +47,16 @@ STATUSES = ("bounded", "no bound found", "unstable", "failed", "pending")
 
 # --------------------------------------------------------------------------- studies at v
 def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = None,
-                  rays: Optional[int] = None, families: Optional[tuple[str, ...]] = None) -> str:
+                  rays: Optional[int] = None, families: Optional[tuple[str, ...]] = None,
+                  equilibrium: Optional[np.ndarray] = None) -> str:
     """A study file (YAML text) of ``study`` with some parameters set: the system, norm,
     families (all, or ``families``), scan and solver sections; no bifurcation or sweep.
 
     Built from the resolved study (roa_cli.study.load.study_to_json), so it resolves to the
-    same study up to the overrides (tested: equal hashes without overrides).
+    same study up to the overrides (tested: equal hashes without overrides). ``equilibrium``
+    (n,): exact values of x_e at the overrides (the sweep's Newton result).
     """
-    from roa_cli.study.load import study_to_json
+    from roa_cli.study.load import equilibrium_yaml, study_to_json
 
     js = study_to_json(study)
     unknown = [k for k in overrides if k not in js["system"]["parameters"]]
@@ -62,8 +64,14 @@ def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = N
         raise InputError(f"'{unknown[0]}' is not a parameter of the study", key="sweep.parameter")
     for k, v in overrides.items():
         js["system"]["parameters"][k] = float(v)
-    if js["system"]["equilibrium"] is None:
+    if equilibrium is not None:
+        js["system"]["equilibrium"] = [float(v) for v in equilibrium]
+    elif js["system"]["equilibrium"] is None:
         del js["system"]["equilibrium"]
+    else:
+        js["system"]["equilibrium"] = equilibrium_yaml(js["system"]["equilibrium"])
+    if js["system"]["domain"] is None:
+        del js["system"]["domain"]
     norm = js["norm"]
     if norm.pop("history_auto"):
         norm["history"] = "auto"
@@ -92,6 +100,8 @@ def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = N
                 del scan["grid"]
         out["scan"] = scan
     solver = {k: v for k, v in js["solver"].items() if v is not None}
+    if solver.pop("t_end_auto", False):
+        solver["t_end"] = "auto"
     if len(solver.get("diverged_above", ())) == 1:        # one value for every state
         solver["diverged_above"] = solver["diverged_above"][0]
     out["solver"] = solver
@@ -129,22 +139,20 @@ class Stability:
 def stability_at(study, parameter: str, value: float) -> Stability:
     """Newton for x_e at ``parameter = value`` from the study's equilibrium (or 0), then the
     rightmost characteristic roots of the linearisation (docs/bifurcation.md)."""
-    from roa_cli.bifurcation.equilibria import EquilibriumError, linearise, refine_equilibrium
-    from roa_cli.bifurcation.roots import rightmost_roots
+    from roa_cli.equilibrium import local_stability, resolve
     from roa_cli.system import compile_system
 
     system = compile_system(study.system, {parameter: value})
-    x0 = np.zeros(system.n) if study.system.equilibrium is None \
-        else np.asarray(study.system.equilibrium, dtype=float)
+    where = study.where("system.equilibrium")
     try:
-        xe = refine_equilibrium(system, x0)
-    except EquilibriumError as exc:
-        raise StudyError(f"no equilibrium near {x0.tolist()} at {parameter} = {value:g} ({exc})",
-                         **study.where("system.equilibrium")) from None
-    moved = bool(np.max(np.abs(xe - x0)) > 1e-8 * (1.0 + np.max(np.abs(x0))))
-    roots = rightmost_roots(linearise(system, xe), 2)
-    lam = complex(roots.roots[0]) if roots.roots.size else None
-    return Stability(float(value), xe, roots.unstable_count(), lam, moved)
+        point = resolve(study.system, system, where, follow=True)
+    except StudyError as exc:
+        raise StudyError(f"at {parameter} = {value:g}: {exc.message}", **where) from None
+    xe = point.x
+    moved = point.how == "guess" and study.system.equilibrium is not None \
+        and not study.system.equilibrium_guess
+    ls = local_stability(system, xe)
+    return Stability(float(value), xe, ls.unstable, ls.rightmost, moved)
 
 
 # --------------------------------------------------------------------------- results
@@ -451,7 +459,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
     workdir = keep_runs or tempfile.mkdtemp(prefix="roa-sweep-")
     os.makedirs(workdir, exist_ok=True)
     try:
-        with open_run(path, study) as f:
+        with open_run(path, study, replaces=("sweep",)) as f:
             old = read_sweep(f)
             reuse = {}
             if old is not None and _settings_key(old.settings) == _settings_key(settings) and \
@@ -490,10 +498,8 @@ def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_
     stab = stability_at(study, parameter, v)
     pt.stable, pt.unstable, pt.rightmost = stab.stable, stab.unstable, stab.rightmost
     if stab.moved:
-        pt.status = "failed"
-        pt.reason = (f"the equilibrium moves to {stab.x_e.tolist()} at {parameter} = {v:g}; "
-                     "norms are measured from the study's equilibrium")
-        return
+        pt.reason = (f"x_e moves to {stab.x_e.tolist()} at {parameter} = {v:g} (Newton from "
+                     "the study's equilibrium); bounds are measured from there")
     if not stab.stable:
         pt.status = "unstable"
         lam = stab.rightmost
@@ -503,7 +509,7 @@ def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_
                      + "; R_X = 0, no bound")
         return
     st_v = study_at(study, {parameter: v}, odd=True if half_rays else None, rays=rays,
-                    families=names)
+                    families=names, equilibrium=stab.x_e)
     run_path = os.path.join(workdir, f"{parameter}={v:.12g}.h5")
     if os.path.exists(run_path):
         os.remove(run_path)

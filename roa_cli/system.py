@@ -29,7 +29,7 @@ from roa_cli.errors import ExpressionError, InputError
 from roa_cli.expr import codegen
 from roa_cli.expr.compile import compile_numpy_many, evaluate_constant
 from roa_cli.expr.diff import add, derivative, mul
-from roa_cli.expr.nodes import Delayed, Node, Num, Sym, substitute, to_text, walk
+from roa_cli.expr.nodes import Bin, Delayed, Node, Num, Sym, substitute, to_text, walk
 from roa_cli.expr.parse import suggestion
 from roa_cli.study.schema import SystemSpec
 
@@ -90,6 +90,8 @@ class System:
         self._jac_slots: list[tuple[int, int, int]] = []
         self._param_cache: dict[str, Callable] = {}
         self._numba: dict[str, Callable] = {}
+        #: x_e of a system in deviation coordinates (compile_system's ``shift``), else None
+        self.shift: tuple[float, ...] | None = None
 
     # -- structure -------------------------------------------------------------------------
     @property
@@ -266,8 +268,9 @@ class System:
 
     # -- variants ----------------------------------------------------------------------------
     def with_values(self, **overrides: float) -> "System":
-        """The same system with some parameters changed (delays and constants re-evaluated)."""
-        return compile_system(self.spec, {**self.overrides, **overrides})
+        """The same system with some parameters changed (delays and constants re-evaluated;
+        a shift stays the same)."""
+        return compile_system(self.spec, {**self.overrides, **overrides}, shift=self.shift)
 
 
 def _zero(node: Node) -> bool:
@@ -299,8 +302,19 @@ def _resolve_values(spec: SystemSpec, overrides: Mapping[str, float]) -> dict[st
     return values
 
 
-def compile_system(spec: SystemSpec, overrides: Mapping[str, float] | None = None) -> System:
+def shift_symbol(state: str) -> str:
+    """The synthetic value name of x_e's component ``state`` in a shifted system."""
+    return f"{state}@e"
+
+
+def compile_system(spec: SystemSpec, overrides: Mapping[str, float] | None = None,
+                   shift=None) -> System:
     """Resolve values and delays of ``spec`` and compile its right-hand side.
+
+    ``shift`` (n,), if given and not 0: the system in deviation coordinates y = x - shift,
+    y' = f(y + shift, y(t - tau_k) + shift) (roa_cli.equilibrium): every state and delayed
+    state in the rhs trees reads ``y_i + shift_i``, the shift being values named
+    :func:`shift_symbol` that the backends inline like parameters.
 
     Raises :class:`ExpressionError` for a delay that is negative or not finite (naming the
     delay expression and the state), or a constant that is not finite; :class:`InputError`
@@ -308,6 +322,8 @@ def compile_system(spec: SystemSpec, overrides: Mapping[str, float] | None = Non
     """
     overrides = dict(overrides or {})
     values = _resolve_values(spec, overrides)
+    shift = None if shift is None or not np.any(shift) else \
+        tuple(float(v) for v in np.asarray(shift, dtype=float))
     states = spec.states
     index = {s: i for i, s in enumerate(states)}
 
@@ -347,7 +363,17 @@ def compile_system(spec: SystemSpec, overrides: Mapping[str, float] | None = Non
         for i in delayed_states[k]:
             delayed_vars.append((k, i, delayed_symbol(k, i, states[i])))
     canonical = tuple(substitute(tree, mapping) for tree in spec.rhs)
+    if shift is not None:
+        moved: dict[Node, Node] = {}
+        for i, s in enumerate(states):
+            values[shift_symbol(s)] = shift[i]
+            moved[Sym(s)] = Bin("+", Sym(s), Sym(shift_symbol(s)))
+        for k, i, name in delayed_vars:
+            moved[Sym(name)] = Bin("+", Sym(name), Sym(shift_symbol(states[i])))
+        canonical = tuple(substitute(tree, moved) for tree in canonical)
     symbolic = _Symbolic(states=states, canonical_rhs=canonical,
                          variables=tuple(states) + tuple(v for _, _, v in delayed_vars),
                          delayed_vars=tuple(delayed_vars))
-    return System(spec, overrides, values, delays, delay_nodes, delayed_states, symbolic)
+    system = System(spec, overrides, values, delays, delay_nodes, delayed_states, symbolic)
+    system.shift = shift
+    return system

@@ -21,11 +21,12 @@ import numpy as np
 
 from roa_cli.bifurcation._norm import constant_function_norm
 from roa_cli.bifurcation.branch import Branch, ParameterFamily, continue_branch
-from roa_cli.bifurcation.equilibria import (SOBOL_LOG2, EquilibriumError, box_bounds,
+from roa_cli.bifurcation.equilibria import (SOBOL_LOG2, box_bounds,
                                             find_equilibria, linearise, refine_equilibrium)
 from roa_cli.bifurcation.hopf import HopfPoint, RealCrossing, refine_crossings
 from roa_cli.bifurcation.roots import RootSet, rightmost_roots
 from roa_cli.errors import StudyError
+from roa_cli.equilibrium import resolve as resolve_equilibrium
 from roa_cli.system import compile_system
 
 log = logging.getLogger(__name__)
@@ -119,18 +120,8 @@ def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
                          file=study.source_path, key="bifurcation")
     t0 = time.perf_counter()
     system = compile_system(study.system)
-    n = system.n
-    x0 = np.zeros(n) if study.system.equilibrium is None \
-        else np.asarray(study.system.equilibrium, dtype=float)
-    try:
-        x_base = refine_equilibrium(system, x0)
-    except EquilibriumError as exc:
-        raise StudyError(f"no equilibrium near {x0.tolist()} ({exc})",
-                         **study.where("system.equilibrium")) from None
-    if study.system.equilibrium is not None and np.max(np.abs(x_base - x0)) > 1e-6 * (
-            1.0 + np.max(np.abs(x0))):
-        raise StudyError(f"system.equilibrium {x0.tolist()} is not an equilibrium "
-                         f"(Newton moved to {x_base.tolist()})", **study.where("system.equilibrium"))
+    x_base = resolve_equilibrium(study.system, system,
+                                 study.where("system.equilibrium")).x
     family = ParameterFamily(system, spec.parameter, x_base)
     lo, hi = spec.range
     branch = continue_branch(family, lo, hi, progress=progress)

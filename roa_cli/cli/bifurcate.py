@@ -110,7 +110,7 @@ def bifurcate(study, output, as_json, orbits):
     st = load_study(study)
     require(st, "bifurcation")
     result = analyse(st, orbits=orbits)
-    with open_run(output, st) as f:
+    with open_run(output, st, replaces=("bifurcation",)) as f:
         write_bifurcation(f, result)
     set_kept(f"{output} holds the bifurcation results")
     if as_json:

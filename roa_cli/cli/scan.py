@@ -81,15 +81,29 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
     if as_json:
         emit_json(out)
         return
+    if res.unstable:
+        click.echo(f"x_e is UNSTABLE: rightmost characteristic root "
+                   f"{res.x_e.stability.root_text()}, so R_X = 0 (no bound below is one)")
     click.echo(f"{st.name}: {res.scheme} scan, {res.trajectories} trajectories in "
                f"{res.rounds} rounds, {res.wall:.1f} s -> {output}")
-    click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}")
+    if res.x_e is not None and not res.x_e.is_zero:
+        click.echo(f"x_e: {res.x_e.text()} (families and norms are deviations from it)")
+    click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}  verdicts")
     for b in res.bounds:
         p = "" if b.p is None else "(" + ", ".join(f"{v:.4f}" for v in b.p) + ")"
-        click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}")
+        verdicts = ", ".join(f"{v} {n}" for v, n in sorted(b.counts.items()))
+        click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}  {verdicts}")
+    for b in res.bounds:
+        if b.caveat():
+            click.echo(f"note: {b.caveat()}")
     best = res.best
-    click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"
-               + ("" if best is None else f"  (family {best.family})"))
+    if res.unstable:
+        click.echo("R_hat(Phi) = 0  (x_e unstable; the smallest simulated bound was "
+                   f"{_fmt(None if best is None else best.R_hat)})")
+    else:
+        click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"
+                   + ("" if best is None else f"  (family {best.family})"))
+
     for name, r in res.refine.items():
         if r["lowered_by"] is not None:
             click.echo(f"refinement lowered {name} by {r['lowered_by']:.4f} "

@@ -23,8 +23,12 @@ _PLOT_FORMATS = (".png", ".pdf", ".svg")
 @study_argument
 @click.option("--phi", "phi", multiple=True, metavar="STATE=EXPR", required=True,
               help="The initial function of one state on [-tau_max, 0], an expression of theta "
-                   "and the study's parameters and constants (repeat per state; missing "
-                   "states are 0).")
+                   "and the study's parameters and constants (repeat per state). As in the "
+                   "study's families it is the deviation x - x_e from the equilibrium: "
+                   "x=0 is x_e itself; missing states are at x_e. With --absolute it is the "
+                   "state x itself.")
+@click.option("--absolute", is_flag=True,
+              help="--phi gives the state x(theta) itself, not its deviation from x_e.")
 @click.option("--run", "run", metavar="RUN.h5", type=click.Path(dir_okay=False, path_type=str),
               default=None, help="Compare ||phi||_X with the best bound of this run file (the "
                                  "same study).")
@@ -35,7 +39,7 @@ _PLOT_FORMATS = (".png", ".pdf", ".svg")
 @json_option
 @verbose_option
 @handle_errors
-def test_command(study, phi, run, plot, t_end, backend, as_json):
+def test_command(study, phi, run, plot, t_end, backend, absolute, as_json):
     """Simulate one initial function of STUDY: converged or not, ||phi||_X, when it was
     decided. Exit code 0 for every verdict except 'failed' (1)."""
     from roa_cli.errors import InputError
@@ -43,12 +47,13 @@ def test_command(study, phi, run, plot, t_end, backend, as_json):
     from roa_cli.study.load import load_study
 
     st = load_study(study)
-    spec = parse_phi(st, phi)
+    spec = parse_phi(st, phi, absolute=absolute)
     if plot is not None and os.path.splitext(plot)[1].lower() not in _PLOT_FORMATS:
         raise InputError(f"--plot FILE must end in {', '.join(_PLOT_FORMATS)}", key="--plot")
     best = best_bound(run, st) if run else None
     overrides = {"t_end": t_end} if t_end else None
-    res = probe(st, spec, solver_overrides=overrides, backend=backend, best=best)
+    res = probe(st, spec, solver_overrides=overrides, backend=backend, best=best,
+                absolute=absolute)
     if plot is not None:
         solver = st.solver
         plot_probe(res, plot, states=st.system.states, space=st.norm.space,
@@ -59,7 +64,13 @@ def test_command(study, phi, run, plot, t_end, backend, as_json):
         emit_json(out)
     else:
         phi_txt = ", ".join(f"{k} = {v}" for k, v in res.phi.items())
-        click.echo(f"phi: {phi_txt}  (theta in [{res.theta[0]:g}, 0])")
+        stab = res.x_e.stability
+        if stab is not None and not stab.stable:
+            click.echo(f"x_e is UNSTABLE: rightmost characteristic root {stab.root_text()}, "
+                       "so R_X = 0 whatever this trajectory does")
+        what = "the state x" if absolute else "the deviation x - x_e"
+        click.echo(f"phi: {phi_txt}  (theta in [{res.theta[0]:g}, 0]; {what}, "
+                   f"x_e: {res.x_e.text()})")
         click.echo(f"||phi||_X = {res.norm:.6g} ({st.norm.space})")
         click.echo(f"verdict: {res.verdict} at t = {res.t_decided:.6g} ({res.reason})")
         if best is not None:

@@ -86,7 +86,7 @@ log = logging.getLogger(__name__)
 COMPILE_LOG: list[dict] = []
 
 # reason codes written by the kernel (WHY), with their numbers in WVAL
-WHY_NONE, WHY_UNDERFLOW, WHY_DIVERGED, WHY_STEP_LIMIT = 0, 1, 2, 3
+WHY_NONE, WHY_UNDERFLOW, WHY_DIVERGED, WHY_STEP_LIMIT, WHY_NONFINITE = 0, 1, 2, 3, 4
 
 # float parameters (FPAR) and integer parameters (IPAR), by index
 F_RTOL, F_ATOL, F_SAFETY, F_MINF, F_MAXF, F_EXPO, F_CAP, F_TAUMAX, F_TCHUNK, F_DT, F_HFIX = \
@@ -355,11 +355,19 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
                 at = abs(t)
                 hmin = 16 * _EPS * (at if at > 1.0 else 1.0)
                 if hr < hmin:
-                    status = 2
                     TSTOP[r] = t
-                    WHY[r] = WHY_UNDERFLOW
                     WVAL[r, 0] = hr
                     WVAL[r, 1] = t
+                    if finite:
+                        status = 2
+                        WHY[r] = WHY_UNDERFLOW
+                    else:   # no step size gives a finite value: non-finite means diverged
+                        status = 1
+                        WHY[r] = WHY_NONFINITE
+                        for m in range(n):
+                            if not math.isfinite(y1[m]):
+                                WVAL[r, 2] = m
+                                break
                 continue
             # accepted: the step polynomial becomes a record
             t0 = t
@@ -758,18 +766,21 @@ class NumbaAdvance:
     @staticmethod
     def _reasons(why, wval, div, options, b, reasons) -> None:
         """The reason codes the kernel wrote, as the numpy path's strings."""
+        from roa_cli.dde import reasons as why_text
+
+        names = getattr(b, "state_names", ())
         for r in np.flatnonzero(why):
             code = why[r]
             if code == WHY_UNDERFLOW:
-                reasons.append(f"step size underflow (h = {wval[r, 0]:.3g}) at t = "
-                               f"{wval[r, 1]:.6g}")
+                reasons.append(why_text.underflow(wval[r, 0], wval[r, 1]))
+            elif code == WHY_NONFINITE:
+                reasons.append(why_text.non_finite(names, int(wval[r, 2]), wval[r, 1],
+                                                   wval[r, 0]))
             elif code == WHY_DIVERGED:
-                j = int(wval[r, 0])
-                reasons.append(f"|x[{j}]| = {wval[r, 1]:.4g} > diverged_above = {div[j]:g} "
-                               f"at t = {wval[r, 2]:.6g}")
+                reasons.append(why_text.diverged(names, int(wval[r, 0]), wval[r, 1],
+                                                 div, wval[r, 2]))
             else:
-                reasons.append(f"step limit {options.max_steps} reached at t = "
-                               f"{wval[r, 0]:.6g}")
+                reasons.append(why_text.step_limit(options.max_steps, wval[r, 0]))
             b.reason_idx[r] = len(reasons) - 1
 
 

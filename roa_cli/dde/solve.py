@@ -27,6 +27,7 @@ from typing import Protocol
 
 import numpy as np
 
+from roa_cli.dde import reasons as why_text
 from roa_cli.dde.controller import Controller, propagated_breakpoints
 from roa_cli.dde.history import StepHistory, delayed_values
 from roa_cli.dde.initial import HistoryTable
@@ -210,6 +211,9 @@ def _chunk_verdicts_loop(r, valid, status, t_stop, k0, delta, dt, last, escaped_
         elif status[i] == 2:
             c = _FAILED
             t_dec[i] = t_stop[i]
+        elif status[i] == 3:
+            c = _ESCAPED
+            t_dec[i] = t_stop[i]
         elif last:
             re = r[i, max(v - 1, 0)]
             r_end[i] = re
@@ -247,7 +251,7 @@ def chunk_verdicts(r: np.ndarray, valid: np.ndarray, status: np.ndarray, t_stop:
     code[conv] = _CONVERGED
     t_dec[conv] = (k0 + first[conv]) * dt
     counts[conv] = first[conv] + 1
-    for s, c in ((1, _DIVERGED), (2, _FAILED)):
+    for s, c in ((1, _DIVERGED), (2, _FAILED), (3, _ESCAPED)):
         m = (~conv) & (status == s)
         code[m] = c
         t_dec[m] = t_stop[m]
@@ -260,6 +264,55 @@ def chunk_verdicts(r: np.ndarray, valid: np.ndarray, status: np.ndarray, t_stop:
         code[rest & ~esc] = _UNDECIDED
         t_dec[rest] = t_end
     return ChunkVerdicts(code, t_dec, counts, r_end)
+
+
+def _shift(system) -> np.ndarray:
+    shift = getattr(system, "shift", None)
+    return np.zeros(system.n) if shift is None else np.asarray(shift, dtype=float)
+
+
+def _domain_bounds(system):
+    """(lo, hi) (n,) of ``system.domain`` in the system's (deviation) coordinates, or None."""
+    dom = getattr(getattr(system, "spec", None), "domain", None)
+    if dom is None:
+        return None
+    bounds = np.asarray(dom, dtype=float)
+    shift = _shift(system)
+    return bounds[:, 0] - shift, bounds[:, 1] - shift
+
+
+def _outside_initial(table: HistoryTable, lo: np.ndarray, hi: np.ndarray):
+    """(row, state, value) of the first node value of each row's initial function outside
+    [lo, hi] (the table's nodes: the Hermite pieces between them are not searched)."""
+    v = table.values
+    out = (v < lo) | (v > hi)
+    for row in np.flatnonzero(out.any(axis=(1, 2))):
+        jn, js = np.argwhere(out[row])[0]
+        yield int(row), int(js), float(v[row, jn, js])
+
+
+def _domain_exits(cv: "ChunkVerdicts", samples, valid, k0, dt, domain, system, names) -> dict:
+    """Rows whose samples leave the domain before their verdict: made 'escaped' at the first
+    such sample (in place in ``cv``); returns row -> reason."""
+    lo, hi = domain
+    width = samples.shape[1]
+    present = np.arange(width)[None, :] < valid[:, None]
+    out = ((samples < lo) | (samples > hi)).any(axis=2) & present
+    rows = np.flatnonzero(out.any(axis=1))
+    reasons = {}
+    shift = _shift(system)
+    for i in rows.tolist():
+        k = int(np.argmax(out[i]))
+        decided_at = cv.counts[i] - 1 if cv.code[i] == _CONVERGED else width
+        if cv.code[i] not in (RUNNING, _CONVERGED, _DIVERGED, _FAILED) or k > decided_at:
+            continue
+        j = int(np.argmax((samples[i, k] < lo) | (samples[i, k] > hi)))
+        cv.code[i] = _ESCAPED
+        cv.t_dec[i] = (k0 + k) * dt
+        cv.counts[i] = k + 1
+        reasons[i] = why_text.outside_domain(names, j, samples[i, k, j] + shift[j],
+                                             lo[j] + shift[j], hi[j] + shift[j], cv.t_dec[i])
+    return reasons
 
 
 def row_breakpoints(table: HistoryTable, delays: tuple[float, ...], t_end: float) -> np.ndarray:
@@ -352,6 +405,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     reasons: list[str] = [""]
 
     b = _Batch()
+    b.state_names = tuple(getattr(system, "states", ()))
     b.ids = np.arange(B)
     b.t = np.zeros(B)
     b.y = table.initial_state().astype(float).copy()
@@ -392,6 +446,16 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
         b.t_stop[bad0] = 0.0
         reasons.append("initial state beyond diverged_above")
         b.reason_idx[bad0] = len(reasons) - 1
+    domain = _domain_bounds(system)
+    if domain is not None:     # an initial function outside the domain escapes at t = 0
+        for row, j, value in _outside_initial(table, *domain):
+            if b.status[row] == 0:
+                b.status[row] = 3
+                b.t_stop[row] = 0.0
+                reasons.append(why_text.outside_domain(
+                    b.state_names, j, value + _shift(system)[j], domain[0][j] + _shift(system)[j],
+                    domain[1][j] + _shift(system)[j], 0.0, initial=True))
+                b.reason_idx[row] = len(reasons) - 1
 
     L = max(1, int(round(options.chunk_time / dt)))
     extra = int(math.ceil(cap / dt)) + 3
@@ -412,6 +476,8 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
             r = window.push(samples, valid)
             cv = chunk_verdicts(r, valid, b.status, b.t_stop, k0, delta, dt, k_last == k_end,
                                 options.escaped_above, options.t_end)
+            left = {} if domain is None else \
+                _domain_exits(cv, samples, valid, k0, dt, domain, system, b.state_names)
             # the whole buffer (C-contiguous, so sinks copy a row's samples in one go); only
             # the first counts[i] columns of a row are this chunk's samples
             sink.chunk(ids_out[b.ids], k0, cv.counts, buf, r)
@@ -420,9 +486,11 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
                 verdict = [VERDICTS[c - 1] for c in cv.code[done].tolist()]
                 why = []
                 for i, v in zip(done.tolist(), verdict):
-                    if v == "converged":
+                    if i in left:
+                        why.append(left[i])
+                    elif v == "converged":
                         why.append(f"r(t) < converged_below = {delta:g} at t = {cv.t_dec[i]:g}")
-                    elif v in ("diverged", "failed"):
+                    elif v in ("diverged", "failed") or b.status[i] == 3:
                         why.append(reasons[b.reason_idx[i]])
                     elif v == "escaped":
                         why.append(f"r(t_end) = {cv.r_end[i]:.4g} >= escaped_above = "
@@ -561,11 +629,16 @@ def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps
             b.fresh[rr] = True
             hmin = 16 * eps * np.maximum(np.abs(t[rej]), 1.0)
             under = newh < hmin
+            fin = finite[rej]
             for pos in np.flatnonzero(under):
-                reasons.append(f"step size underflow (h = {newh[pos]:.3g}) at t = "
-                               f"{t[rej][pos]:.6g}")
+                if fin[pos]:
+                    reasons.append(why_text.underflow(newh[pos], t[rej][pos]))
+                    b.status[rr[pos]] = 2
+                else:     # no step size gives a finite value: non-finite means diverged
+                    j = int(np.argmin(np.isfinite(att.y1[rej][pos])))
+                    reasons.append(why_text.non_finite(b.state_names, j, t[rej][pos], newh[pos]))
+                    b.status[rr[pos]] = 1
                 b.reason_idx[rr[pos]] = len(reasons) - 1
-                b.status[rr[pos]] = 2
                 b.t_stop[rr[pos]] = t[rej][pos]
         if not np.any(ok):
             continue
@@ -610,15 +683,14 @@ def _advance(tab, ctrl, rhs, delays, delayed, hist, b, buf, k0, t_chunk, dt, bps
         if np.any(bad):
             for i in np.flatnonzero(bad):
                 j = int(np.argmax(np.where(np.isfinite(y1[i]), np.abs(y1[i]) / div, np.inf)))
-                reasons.append(f"|x[{j}]| = {abs(y1[i, j]):.4g} > diverged_above = {div[j]:g} "
-                               f"at t = {t1[i]:.6g}")
+                reasons.append(why_text.diverged(b.state_names, j, abs(y1[i, j]), div, t1[i]))
                 b.reason_idx[ra[i]] = len(reasons) - 1
             b.status[ra[bad]] = 1
             b.t_stop[ra[bad]] = t1[bad]
         over = b.steps[ra] >= options.max_steps
         if np.any(over):
             for row in ra[over]:
-                reasons.append(f"step limit {options.max_steps} reached at t = {b.t[row]:.6g}")
+                reasons.append(why_text.step_limit(options.max_steps, b.t[row]))
                 b.reason_idx[row] = len(reasons) - 1
             b.status[ra[over]] = 2
             b.t_stop[ra[over]] = b.t[ra[over]]

@@ -164,7 +164,10 @@ class _Builder:
             return Num(NAMED_CONSTANTS[ident])
         if ident in FUNCTIONS:
             raise self.fail(f"function '{ident}' used without a call", node)
-        raise self.fail(f"unknown name '{ident}'{suggestion(ident, scope.known())}", node)
+        known = list(scope.known())
+        listed = ", ".join(known) if known else "none"
+        raise self.fail(f"unknown name '{ident}'{suggestion(ident, known)} (the names known "
+                        f"here: {listed})", node)
 
     def call(self, node: ast.Call, depth: int) -> Node:
         if not isinstance(node.func, ast.Name):
@@ -178,7 +181,12 @@ class _Builder:
             return self.delayed(node, fname, depth)
         if fname not in FUNCTIONS or fname not in self.scope.functions:
             known = sorted(self.scope.functions)
-            raise self.fail(f"unknown function '{fname}'{suggestion(fname, known)}", node)
+            hint = suggestion(fname, known)
+            if self.scope.allow_delayed and self.scope.states:
+                near = suggestion(fname, list(self.scope.states))
+                if near and not hint:      # a delayed value of a misspelt state
+                    hint = near + " (a state: delayed values are written state(t - d))"
+            raise self.fail(f"unknown function '{fname}'{hint}", node)
         lo, hi = FUNCTIONS[fname]
         nargs = len(node.args)
         if nargs < lo or (hi is not None and nargs > hi):

@@ -12,7 +12,9 @@ the combined bound is the smallest *verified* one:
 - ``limit-cycle``: min_t ||x_t^LC||_X of each periodic orbit at the target (sec:BifApproach);
   verified when its collocation converged and its simulation check does not disagree;
 - ``equilibria``: the distance of the nearest other equilibrium (prop:invSet_notInDOA);
-  always verified (Newton residual).
+  always verified (Newton residual);
+- ``stability``: 0 where x_e is not exponentially stable at the study's parameters (a
+  characteristic root with Re > 0): R_X = 0, and no other row is the answer.
 
 A bound that was not found is None (the paper's inf of the empty set), never a made-up number.
 """
@@ -26,7 +28,8 @@ import h5py
 
 from roa_cli.report import read
 
-SOURCES = ("primary", "secondary", "secondary-refined", "limit-cycle", "equilibria")
+SOURCES = ("stability", "primary", "secondary", "secondary-refined", "limit-cycle",
+           "equilibria")
 #: the keys of the contract's ``report`` JSON ``sources`` (docs/study-format.md, section 3)
 CONTRACT_SOURCES = {"primary": ("primary",), "secondary": ("secondary", "secondary-refined"),
                     "limit_cycle": ("limit-cycle",), "equilibria": ("equilibria",)}
@@ -85,22 +88,35 @@ class BoundTable:
                 "attained_by": None if best is None else {"source": best.source,
                                                           "name": best.name,
                                                           **best.attained_by},
+                "x_e_unstable": next((b.attained_by for b in self.rows
+                                      if b.source == "stability"), None),
                 "study": self.study, "norm": self.space,
                 "bounds": [b.to_json() for b in self.rows],
                 "absent": dict(self.absent)}
+
+
+def _loose(fam: read.PrimaryFamily) -> str:
+    """'; 3 failed and 2 undecided below it (not established there)' or ''."""
+    if not fam.below:
+        return ""
+    parts = " and ".join(f"{n} {v}" for v, n in sorted(fam.below.items()))
+    low = "" if fam.below_min is None else f" from norm {fam.below_min:.4g}"
+    return f"; {parts} below it{low}: not established there"
 
 
 def _primary_rows(prim: read.Primary) -> list[Bound]:
     rows = []
     for fam in prim.families:
         if fam.R_hat is None:
+            counts = ", ".join(f"{n} {v}" for v, n in sorted(fam.counts.items()))
             rows.append(Bound("primary", fam.name, None, False,
-                              f"no non-convergent function among {fam.simulated} simulated"))
+                              f"no non-convergent function among {fam.simulated} simulated "
+                              f"({counts})"))
             continue
         ok = fam.argmin_verdict in ("diverged", "escaped")
         status = (f"simulated: {fam.argmin_verdict}" if ok else
                   f"simulated: {fam.argmin_verdict} (counted by the plain rule r(t_num) >= "
-                  "delta_num, not verified)")
+                  "delta_num, not verified)") + _loose(fam)
         rows.append(Bound("primary", fam.name, fam.R_hat, ok, status,
                           {"p": fam.argmin_p, "trajectory": fam.argmin_row,
                            "verdict": fam.argmin_verdict}))
@@ -152,13 +168,28 @@ def _equilibrium_rows(eq: read.Equilibria) -> list[Bound]:
                   {"x": [float(v) for v in o.x], eq.parameter: eq.target})]
 
 
+def _stability_rows(study) -> list[Bound]:
+    """R_X = 0 where x_e is not exponentially stable at the study's parameters (its
+    linearisation has a root with Re > 0): that row is the answer, whatever else was found."""
+    from roa_cli.equilibrium import deviation_system
+
+    system, x_e = deviation_system(study)
+    stab = x_e.stability
+    if not system.K or stab is None or stab.stable:
+        return []
+    return [Bound("stability", "x_e unstable", 0.0, True,
+                  f"linearisation: rightmost characteristic root {stab.root_text()}, "
+                  f"{stab.unstable} with Re > 0: x_e is not attractive, R_X = 0",
+                  {"rightmost": stab.to_json()["rightmost"], "x_e": list(map(float, x_e.x))})]
+
+
 def collect(f: h5py.File) -> BoundTable:
     """The bound table of an open run file."""
     from roa_cli.store.runfile import stored_study
 
     study = stored_study(f)
     absent = {}
-    rows: list[Bound] = []
+    rows: list[Bound] = _stability_rows(study)
     prim = read.read_primary(f)
     if prim is None:
         absent["primary"] = "no /scan group (run `roa scan STUDY -o RUN.h5`)"

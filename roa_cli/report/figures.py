@@ -353,7 +353,6 @@ def fig_limit_cycles(orbits: Sequence[OrbitProfile], path: str, *, parameter: st
     if target is not None:
         gs = fig.add_gridspec(2, 1, height_ratios=(1, 2.2))
         ax0 = fig.add_subplot(gs[0])
-        ax = fig.add_subplot(gs[1], projection="3d")
         tau = tau_target if tau_target is not None else target.value
         t = np.linspace(-tau, 2 * target.period, 1600)
         x = periodic_solution(target, t)
@@ -370,9 +369,18 @@ def fig_limit_cycles(orbits: Sequence[OrbitProfile], path: str, *, parameter: st
                       + ("" if target.min_norm is None else
                          f", min norm {target.min_norm:.4g}"), fontsize=9)
         ax0.legend(fontsize=8, loc="upper right")
-    else:
-        ax = fig.add_subplot(projection="3d")
     shown = [o for o in orbits if o.stable_equilibrium is not False]
+    if not shown:        # no empty 3-D box: say why there is nothing to draw
+        ax = fig.add_subplot(gs[1]) if target is not None else fig.add_subplot()
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, f"no periodic orbit where the equilibrium is attractive\n"
+                f"({len(orbits)} orbit(s) stored, all where it is unstable)",
+                ha="center", va="center", fontsize=10, transform=ax.transAxes)
+        return _save(fig, path)
+    if target is None:
+        ax = fig.add_subplot(projection="3d")
+    else:
+        ax = fig.add_subplot(gs[1], projection="3d")
     for o in shown:
         ss = np.concatenate((o.s, o.s[:1] + 1.0))
         xx = np.concatenate((o.x, o.x[:1]))

@@ -33,6 +33,8 @@ class ProbeResult:
     theta: np.ndarray                  # (J,) the initial function on [-tau_max, 0] ...
     phi_values: np.ndarray             # (J, n) ... for plots
     best: Optional[dict] = None        # {"R_hat", "source", "name"} from a run file
+    x_e: object = None                 # roa_cli.equilibrium.EquilibriumPoint
+    absolute: bool = False             # phi was given as the state, not as x - x_e
 
     @property
     def converged(self) -> bool:
@@ -54,12 +56,20 @@ class ProbeResult:
                 "t_decided": self.t_decided, "reason": self.reason, "phi": self.phi,
                 "best_bound": self.best, "below_best_bound": self.below_best,
                 "new_bound": self.new_bound, "steps": self.steps,
+                "x_e": None if self.x_e is None else [float(v) for v in self.x_e.x],
+                "phi_is": "state" if self.absolute else "deviation from x_e",
+                "x_e_stability": None if self.x_e is None or self.x_e.stability is None
+                else self.x_e.stability.to_json(),
                 "seconds": round(self.seconds, 3)}
 
 
-def parse_phi(study, items: Sequence[str]):
-    """``["x1=EXPR", "x2=EXPR"]`` -> a FamilySpec without parameters (missing states are 0)."""
-    from roa_cli.expr.nodes import Num
+def parse_phi(study, items: Sequence[str], absolute: bool = False):
+    """``["x1=EXPR", "x2=EXPR"]`` -> a FamilySpec without parameters (missing states are 0).
+
+    ``absolute``: each given EXPR is the state itself, so its deviation EXPR - x_e is built
+    with a placeholder for x_e that :func:`probe` fills in once x_e is known."""
+    from roa_cli.expr.nodes import Bin, Num, Sym
+    from roa_cli.system import shift_symbol
     from roa_cli.expr.parse import Scope, parse_expression, suggestion
     from roa_cli.study.schema import FamilySpec
 
@@ -79,7 +89,10 @@ def parse_phi(study, items: Sequence[str]):
                       values=tuple(study.system.parameters) +
                       tuple(n for n, _ in study.system.constants),
                       variables=("theta",), allow_states=False)
-        given[name] = (parse_expression(text, scope, where={"key": f"--phi {name}"}), text)
+        tree = parse_expression(text, scope, where={"key": f"--phi {name}"})
+        if absolute:
+            tree = Bin("-", tree, Sym(shift_symbol(name)))
+        given[name] = (tree, text)
     if not given:
         raise InputError("give the initial function with --phi STATE=EXPR (one per state)",
                          key="--phi")
@@ -93,13 +106,15 @@ def best_bound(run_path: str, study) -> Optional[dict]:
     from roa_cli.errors import StoreMismatchError
     from roa_cli.report.bounds import collect
     from roa_cli.store.runfile import read_run
-    from roa_cli.study.load import study_hash
+    from roa_cli.store.runfile import study_conflicts
 
     with read_run(run_path) as f:
-        if str(f.attrs.get("study_hash", "")) != study_hash(study):
+        conflicts = study_conflicts(f, study)
+        if conflicts:
             raise StoreMismatchError("the run file holds results of another study "
-                                     f"({f.attrs.get('study_name', '?')!s}); its bounds do not "
-                                     "apply to this one", file=run_path)
+                                     f"({f.attrs.get('study_name', '?')!s}): "
+                                     f"{'; '.join(conflicts)}; its bounds do not apply to "
+                                     "this one", file=run_path)
         table = collect(f)
     b = table.best()
     if b is None:
@@ -108,21 +123,31 @@ def best_bound(run_path: str, study) -> Optional[dict]:
 
 
 def probe(study, spec, *, solver_overrides: Optional[dict] = None,
-          backend: Optional[str] = None, best: Optional[dict] = None) -> ProbeResult:
-    """Simulate the initial function ``spec`` (:func:`parse_phi`) under the study."""
+          backend: Optional[str] = None, best: Optional[dict] = None,
+          absolute: bool = False) -> ProbeResult:
+    """Simulate the initial function ``spec`` (:func:`parse_phi`) under the study.
+
+    ``spec`` gives the deviation phi - x_e from the equilibrium (as a family's phi does,
+    roa_cli.equilibrium); ``absolute``: its given states are the state itself, so x_e is
+    subtracted from them (states not given sit at x_e)."""
     from roa_cli.dde.solve import SolveOptions, integrate
     from roa_cli.families import make_family
+    from roa_cli.equilibrium import deviation_system
     from roa_cli.norms import make_norm
-    from roa_cli.system import compile_system
 
     t0 = time.perf_counter()
-    system = compile_system(study.system)
+    system, x_e = deviation_system(study)
+    if absolute:
+        spec = _absolute(spec, study.system.states, x_e.x)
     norm = make_norm(study.norm, study.system.states, system.tau_max)
     fam = make_family(spec, system)
     P = np.zeros((1, 0))
     value = float(fam.norms(P, norm)[0])
     table = fam.table(P)
-    options = SolveOptions.from_spec(study.solver, **(solver_overrides or {}))
+    from roa_cli.equilibrium import solver_overrides as resolved_overrides
+
+    overrides = resolved_overrides(study.solver, x_e, system.tau_max, solver_overrides)
+    options = SolveOptions.from_spec(study.solver, **overrides)
     kw = {} if backend is None else {"backend": backend}
     traj = integrate(system, table, options, norm, **kw)[0]
     th = np.linspace(-system.tau_max, 0.0, 401)[:-1]
@@ -131,7 +156,18 @@ def probe(study, spec, *, solver_overrides: Optional[dict] = None,
     return ProbeResult(dict(zip(study.system.states, spec.phi_text)), value, traj.verdict,
                        float(traj.t_decided), traj.reason, int(traj.steps),
                        time.perf_counter() - t0, traj, np.concatenate((th, [0.0, 0.0])), vals,
-                       best)
+                       best, x_e, absolute)
+
+
+def _absolute(spec, states, x_e: np.ndarray):
+    """``spec`` with x_e put in for the placeholders of :func:`parse_phi` (absolute=True)."""
+    from dataclasses import replace
+
+    from roa_cli.expr.nodes import Num, Sym, substitute
+    from roa_cli.system import shift_symbol
+
+    mapping = {Sym(shift_symbol(s)): Num(float(v)) for s, v in zip(states, x_e)}
+    return replace(spec, phi=tuple(substitute(node, mapping) for node in spec.phi))
 
 
 def plot_probe(res: ProbeResult, path: str, *, states: Sequence[str], space: str,
@@ -151,7 +187,8 @@ def plot_probe(res: ProbeResult, path: str, *, states: Sequence[str], space: str
                                                                     tr.x[:, i])),
                 lw=0.9, label=f"${_label_state(s)}(t;\\phi)$")
     a1.axvspan(res.theta[0], 0.0, color="0.92", zorder=0)
-    a1.set_ylabel(r"$x(t;\phi)$")
+    shifted = res.x_e is not None and not res.x_e.is_zero
+    a1.set_ylabel(r"$x(t;\phi) - x_e$" if shifted else r"$x(t;\phi)$")
     a1.legend(fontsize=8, loc="upper right")
     a1.set_title(f"{', '.join(f'{k} = {v}' for k, v in res.phi.items())}: {res.verdict} at "
                  f"t = {res.t_decided:.6g}, $\\|\\phi\\|_{{{X}}}$ = {res.norm:.6g}", fontsize=9)

@@ -18,6 +18,7 @@ from typing import Optional
 import h5py
 import numpy as np
 
+from roa_cli.scan.bounds import family_bound
 from roa_cli.store.trajectories import SampleReader, read_index
 
 
@@ -75,6 +76,9 @@ class PrimaryFamily:
     argmin_verdict: Optional[str]
     simulated: int
     counts: dict
+    #: failed / undecided trajectories below R_hat (roa_cli.scan.bounds.FamilyBound.below)
+    below: dict = field(default_factory=dict)
+    below_min: Optional[float] = None
 
 
 @dataclass
@@ -105,12 +109,16 @@ def read_primary(f: h5py.File) -> Optional[Primary]:
         row = int(s.attrs.get("R_hat_argmin_trajectory", -1))
         row_ok = r is not None and 0 <= row < verdict.size
         p = [float(v) for v in np.asarray(s.attrs.get("R_hat_argmin_p", []))] if row_ok else None
+        loose = family_bound(name, np.zeros((verdict.size, 0)), s["traj/norm"][...],
+                             np.array([codes[c] for c in verdict], dtype=object),
+                             bool(g.attrs.get("count_undecided", False)))
         fams.append(PrimaryFamily(
             name=name, params=_texts(s.attrs.get("params")), states=_texts(s.attrs.get("states")),
             phi=_texts(s.attrs.get("phi")), R_hat=r, argmin_p=p,
             argmin_row=row if row_ok else None,
             argmin_verdict=codes[int(verdict[row])] if row_ok else None,
-            simulated=int(verdict.size), counts=counts))
+            simulated=int(verdict.size), counts=counts, below=loose.below,
+            below_min=loose.below_min))
     return Primary(fams, bool(g.attrs.get("count_undecided", False)),
                    _num(g.attrs.get("last_wall_seconds")))
 

@@ -47,6 +47,10 @@ def bound_table(table, title: str = "") -> str:
     best = table.best()
     if best is None:
         lines.append("R_hat = none (no verified bound in the file)")
+    elif best.source == "stability":
+        lines.append(f"R_X = 0: x_e is not exponentially stable at the study's parameters "
+                     f"({best.status.split(': ', 1)[1].split(',')[0]}); no other bound is "
+                     f"the answer")
     else:
         lines.append(f"R_hat = {best.value:.6g}: the smallest verified bound, from {best.source} "
                      f"({best.name}{', ' + _attained(best) if _attained(best) else ''})")

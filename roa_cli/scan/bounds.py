@@ -30,10 +30,32 @@ class FamilyBound:
     verdict: str | None = None
     simulated: int = 0
     counts: dict = field(default_factory=dict)
+    #: verdict -> how many trajectories that do not count ('failed', 'undecided' unless
+    #: counted) have a norm below R_hat (below every norm when there is no bound)
+    below: dict = field(default_factory=dict)
+    #: the smallest norm among those trajectories (None: there are none)
+    below_min: float | None = None
+
+    @property
+    def established(self) -> bool:
+        """No failed or undecided trajectory lies below the bound: below R_hat every
+        simulated function of the family converged."""
+        return not self.below
+
+    def caveat(self) -> str:
+        """One line on the trajectories below the bound, '' when there are none."""
+        if not self.below:
+            return ""
+        parts = " and ".join(f"{n} {v}" for v, n in sorted(self.below.items()))
+        where = "below R_hat" if self.R_hat is not None else "and no bound was found"
+        low = "" if self.below_min is None else f", smallest norm {self.below_min:.4g}"
+        return (f"{self.family}: {parts} trajectories {where}{low}: convergence below the "
+                f"bound is not established for them")
 
     def to_json(self) -> dict:
         out = {"R_hat": self.R_hat, "simulated": self.simulated, "verdicts": self.counts,
-               "argmin": None}
+               "established": self.established, "not_counted_below": self.below,
+               "not_counted_below_min_norm": self.below_min, "argmin": None}
         if self.R_hat is not None:
             out["argmin"] = {"p": self.p, "norm": self.norm, "trajectory": self.row,
                              "verdict": self.verdict}
@@ -46,14 +68,31 @@ def family_bound(name: str, p: np.ndarray, norms: np.ndarray, verdicts: np.ndarr
     verdicts = np.asarray(verdicts, dtype=object)
     sel = np.ones(norms.size, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     counts = {v: int(np.sum((verdicts == v) & sel)) for v in np.unique(verdicts[sel])}
-    nc = sel & np.isin(verdicts, counted_verdicts(count_undecided)) & np.isfinite(norms)
+    counted = counted_verdicts(count_undecided)
+    nc = sel & np.isin(verdicts, counted) & np.isfinite(norms)
+    loose = sel & np.isin(verdicts, tuple(v for v in ("failed", "undecided")
+                                          if v not in counted))
     if not np.any(nc):
-        return FamilyBound(name, None, simulated=int(sel.sum()), counts=counts)
+        below, low = _below(verdicts, norms, loose, np.inf)
+        return FamilyBound(name, None, simulated=int(sel.sum()), counts=counts, below=below,
+                           below_min=low)
     idx = np.flatnonzero(nc)
     best = idx[np.argmin(norms[idx])]
+    below, low = _below(verdicts, norms, loose, float(norms[best]))
     return FamilyBound(name, float(norms[best]), [float(v) for v in p[best]],
                        float(norms[best]), int(best), str(verdicts[best]),
-                       simulated=int(sel.sum()), counts=counts)
+                       simulated=int(sel.sum()), counts=counts, below=below, below_min=low)
+
+
+def _below(verdicts, norms, loose, bound: float) -> tuple[dict, float | None]:
+    """verdict -> count of the ``loose`` trajectories with a norm below ``bound`` (a NaN
+    norm counts: nothing is known of it), and their smallest norm."""
+    m = loose & ~(norms >= bound)
+    if not np.any(m):
+        return {}, None
+    counts = {str(v): int(np.sum(m & (verdicts == v))) for v in np.unique(verdicts[m])}
+    finite = norms[m][np.isfinite(norms[m])]
+    return counts, (float(finite.min()) if finite.size else None)
 
 
 def overall(bounds: list[FamilyBound]) -> FamilyBound | None:

@@ -39,12 +39,15 @@ class ScanContext:
     specs: list               # their FamilySpec
     options: SolveOptions
     nodes_per_unit: list = field(default_factory=list)
+    #: x_e (roa_cli.equilibrium.EquilibriumPoint); ``system`` is in deviation coordinates
+    x_e: object = None
 
     @classmethod
     def build(cls, study, family_names=None, solver_overrides=None) -> "ScanContext":
+        from roa_cli.equilibrium import deviation_system
+        from roa_cli.equilibrium import solver_overrides as resolved_overrides
         from roa_cli.families import make_family
         from roa_cli.norms import make_norm
-        from roa_cli.system import compile_system
 
         if not study.families:
             raise StudyError("the study has no 'families' section; roa scan needs one",
@@ -60,13 +63,14 @@ class ScanContext:
             specs = [f for f in study.families if f.name in family_names]
         else:
             specs = list(study.families)
-        system = compile_system(study.system)
+        system, x_e = deviation_system(study)
         norm = make_norm(study.norm, study.system.states, system.tau_max)
         fams = [make_family(spec, system) for spec in specs]
-        options = SolveOptions.from_spec(study.solver, **(solver_overrides or {}))
+        overrides = resolved_overrides(study.solver, x_e, system.tau_max, solver_overrides)
+        options = SolveOptions.from_spec(study.solver, **overrides)
         radius = study.scan.radius[1] if study.scan is not None else 1.0
         return cls(study, system, norm, fams, specs, options,
-                   [table_density(fam, radius) for fam in fams])
+                   [table_density(fam, radius) for fam in fams], x_e)
 
 
 def table_density(family, radius: float) -> float:
@@ -97,10 +101,30 @@ class ScanResult:
     refine: dict = field(default_factory=dict)
     scheme: str = "star"
     extra: dict = field(default_factory=dict)
+    x_e: object = None                 # roa_cli.equilibrium.EquilibriumPoint
+    warnings: list = field(default_factory=list)
+
+    @property
+    def unstable(self) -> bool:
+        """x_e is not exponentially stable: R_X = 0 whatever was simulated."""
+        stab = getattr(self.x_e, "stability", None)
+        return stab is not None and not stab.stable
+
+    @property
+    def R_hat(self):
+        """The scan's answer: 0 where x_e is unstable, else the smallest family bound."""
+        if self.unstable:
+            return 0.0
+        return None if self.best is None else self.best.R_hat
 
     def to_json(self) -> dict:
         return {
-            "R_hat": None if self.best is None else self.best.R_hat,
+            "R_hat": self.R_hat,
+            "R_hat_source": "x_e unstable (linearisation)" if self.unstable else
+            (None if self.best is None else "primary"),
+            "simulated_R_hat": None if self.best is None else self.best.R_hat,
+            "x_e": None if self.x_e is None else self.x_e.to_json(),
+            "warnings": list(self.warnings),
             "argmin_family": None if self.best is None else self.best.family,
             "families": {b.family: b.to_json() for b in self.bounds},
             "scheme": self.scheme,
@@ -247,6 +271,9 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
     ctx = ScanContext.build(study, families, solver_overrides)
     spec = study.scan
     kind = scheme or spec.scheme
+    warnings = decide_time_warnings(ctx.x_e, ctx.options, ctx.system.tau_max)
+    for w in warnings:
+        log.warning("%s", w)
     t0 = time.perf_counter()
     with open_run(path, study) as f:
         sc = Scanner(ctx, f, float32, count_undecided, backend, progress)
@@ -297,9 +324,45 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
         f["scan"].attrs["passes"] = passes
         bounds = sc.write_bounds()
         res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
-                         time.perf_counter() - t0, refine_report, kind, extra)
+                         time.perf_counter() - t0, refine_report, kind, extra, ctx.x_e,
+                         warnings)
+        res.warnings += _undecided_warnings(bounds)
+        for w in res.warnings[len(warnings):]:
+            log.warning("%s", w)
         f["scan"].attrs["last_wall_seconds"] = res.wall
     return res
+
+
+def decide_time_warnings(x_e, options: SolveOptions, tau_max: float) -> list[str]:
+    """Warnings, before any simulation, that R_X = 0 (x_e unstable) or that t_end is too
+    short for a trajectory to be decided (the rightmost characteristic root's decay rate)."""
+    stab = getattr(x_e, "stability", None)
+    if stab is None:
+        return []
+    if not stab.stable:
+        return [f"x_e is not exponentially stable at the study's parameters: rightmost "
+                f"characteristic root {stab.root_text()} ({stab.unstable} with Re > 0), so "
+                f"R_X = 0; the simulated bounds below do not bound a domain of attraction"]
+    need = stab.decide_time(options.escaped_above, options.converged_below, tau_max)
+    if need is not None and options.t_end < need:
+        return [f"t_end = {options.t_end:g} may be too short: the slowest characteristic root "
+                f"at x_e is {stab.root_text()}, so a deviation of size escaped_above = "
+                f"{options.escaped_above:g} needs about {need:.4g} time units to fall below "
+                f"converged_below = {options.converged_below:g}; expect 'undecided' verdicts "
+                f"(raise solver.t_end or pass --t-end)"]
+    return []
+
+
+def _undecided_warnings(bounds) -> list[str]:
+    """A warning per family where most trajectories ended undecided or failed."""
+    out = []
+    for b in bounds:
+        loose = b.counts.get("undecided", 0) + b.counts.get("failed", 0)
+        if b.simulated and loose > b.simulated / 2:
+            out.append(f"{b.family}: {loose} of {b.simulated} trajectories ended undecided or "
+                       f"failed; the scan could not decide most of them (see the verdict "
+                       f"reasons; a longer t_end may decide them)")
+    return out
 
 
 def _check_solver(group, options: SolveOptions, path) -> None:

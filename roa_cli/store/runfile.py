@@ -39,15 +39,74 @@ def _study_identity(study) -> tuple[str, str, str]:
     return study_hash(study), resolved, study.source_text or ""
 
 
+#: the study sections each result group is computed from; a group not listed depends on all
+DEPENDS = {
+    "scan": ("system", "norm", "families", "scan", "solver"),
+    "secondary": ("system", "norm", "families", "scan", "solver"),
+    "bifurcation": ("system", "norm", "bifurcation"),
+    "sweep": ("system", "norm", "families", "scan", "solver", "sweep"),
+    "lower": ("system", "norm"),
+}
+
+
+def study_conflicts(f: h5py.File, study, replaces: tuple[str, ...] = ()) -> list[str]:
+    """Why the results in ``f`` do not hold for ``study``: one text per result group that
+    depends on a section that differs (none: they all hold). A group in ``replaces`` (the
+    command rewrites it whole) may have its own section changed (``/bifurcation`` its
+    ``bifurcation``), not the others. A file without per-section hashes compares the whole
+    study."""
+    from roa_cli.study.load import SECTIONS, section_hashes, study_hash
+
+    stored = f.attrs.get("section_hashes")
+    if stored is None:
+        if str(f.attrs.get("study_hash", "")) == study_hash(study):
+            return []
+        return ["the file holds results of another study (it records no per-section "
+                "identity)"]
+    old = json.loads(str(stored))
+    new = section_hashes(study)
+    changed = [s for s in SECTIONS if old.get(s) != new.get(s)]
+    out = []
+    for group in f:
+        if group == "study" or not changed:
+            continue
+        hit = [s for s in DEPENDS.get(group, SECTIONS) if s in changed
+               and not (group in replaces and s == group)]
+        if hit:
+            out.append(f"/{group} was computed from the study's {', '.join(hit)} "
+                       f"section{'s' if len(hit) > 1 else ''}, which changed")
+    return out
+
+
+def _store_study(f: h5py.File, study) -> None:
+    """The study (verbatim and resolved) and its identity, replacing an earlier one."""
+    from roa_cli.study.load import section_hashes
+
+    digest, resolved, source = _study_identity(study)
+    f.attrs["study_name"] = study.name
+    f.attrs["study_hash"] = digest
+    f.attrs["section_hashes"] = json.dumps(section_hashes(study), sort_keys=True)
+    g = f.require_group("study")
+    for name, data in (("source", source), ("resolved", resolved)):
+        if name in g:
+            del g[name]
+        g.create_dataset(name, data=data, dtype=TEXT)
+    g.attrs["source_path"] = str(study.source_path or "")
+
+
 @contextlib.contextmanager
-def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.File]:
+def open_run(path: str | os.PathLike, study, mode: str = "a",
+             replaces: tuple[str, ...] = ()) -> Iterator[h5py.File]:
     """Open (or create) the run file of ``study`` for writing.
 
-    A new file gets the root attributes and the stored study; an existing one must hold the
-    same study (same hash of the resolved study), else :class:`StoreMismatchError`.
+    A new file gets the root attributes and the stored study. An existing one must hold
+    results that the study's sections leave valid (:func:`study_conflicts`: a group computed
+    from a section that changed), else :class:`StoreMismatchError` naming the section; the
+    file then records this study (a section added or changed that no stored result depends
+    on, e.g. a new ``bifurcation`` section next to ``/scan``). ``replaces``: the groups
+    the caller rewrites whole (``roa bifurcate``'s /bifurcation), whatever they held.
     """
     path = os.fspath(path)
-    digest, resolved, source = _study_identity(study)
     exists = os.path.exists(path)
     try:
         f = h5py.File(path, mode)
@@ -59,12 +118,13 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
                                      f"'schema' attribute); refusing to modify it", file=path)
         if exists and "schema" in f.attrs:
             check_schema(f, path)
-            stored = str(f.attrs.get("study_hash", ""))
-            if stored != digest:
+            conflicts = study_conflicts(f, study, replaces)
+            if conflicts:
                 raise StoreMismatchError(
-                    f"{path} holds results of another study ({f.attrs.get('study_name', '?')!s}, "
-                    f"hash {stored[:12]}); this study's hash is {digest[:12]}. Use another -o file.",
-                    file=path)
+                    f"{path} holds results of another study "
+                    f"({f.attrs.get('study_name', '?')!s}): {'; '.join(conflicts)}. Use "
+                    f"another -o file.", file=path)
+            _store_study(f, study)
         else:
             f.attrs["schema"] = SCHEMA_VERSION
             f.attrs["roa_version"] = __version__
@@ -72,12 +132,7 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
             f.attrs["hdf5_version"] = h5py.version.hdf5_version
             f.attrs["numpy_version"] = np.__version__
             f.attrs["created"] = _now()
-            f.attrs["study_name"] = study.name
-            f.attrs["study_hash"] = digest
-            g = f.require_group("study")
-            g.create_dataset("source", data=source, dtype=TEXT)
-            g.create_dataset("resolved", data=resolved, dtype=TEXT)
-            g.attrs["source_path"] = str(study.source_path or "")
+            _store_study(f, study)
         f.attrs["modified"] = _now()
         yield f
     finally:

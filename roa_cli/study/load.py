@@ -44,7 +44,7 @@ MAX_FILE_SIZE = 1_000_000
 
 SECTIONS = ("system", "norm", "families", "scan", "solver", "bifurcation", "sweep")
 TOP_KEYS = ("format", "name", "description") + SECTIONS
-SYSTEM_KEYS = ("states", "parameters", "constants", "rhs", "equilibrium")
+SYSTEM_KEYS = ("states", "parameters", "constants", "rhs", "equilibrium", "domain")
 NORM_KEYS = ("space", "history", "outer")
 FAMILY_KEYS = ("name", "params", "phi", "basis")
 BASIS_KEYS = ("kind", "degree", "components")
@@ -148,7 +148,10 @@ def study_to_json(study: Study, *, canonical: bool = False) -> dict:
         "parameters": {k: float(v) for k, v in sy.parameters.items()},
         "constants": {name: expr(node, t) for (name, node), t in zip(sy.constants, ctext)},
         "rhs": {s: expr(node, t) for s, node, t in zip(sy.states, sy.rhs, sy.rhs_text)},
-        "equilibrium": None if sy.equilibrium is None else [float(v) for v in sy.equilibrium],
+        "equilibrium": _equilibrium_json(sy, expr),
+        "domain": None if sy.domain is None else
+        {s: [_jnum(lo), _jnum(hi)] for s, (lo, hi) in zip(sy.states, sy.domain)
+         if (lo, hi) != (-math.inf, math.inf)},
     }
     norm = {"space": study.norm.space, "history": list(study.norm.history),
             "history_auto": study.norm.history_auto, "outer": _jnum(study.norm.outer)}
@@ -178,6 +181,23 @@ def study_to_json(study: Study, *, canonical: bool = False) -> dict:
     return out
 
 
+def _equilibrium_json(sy: SystemSpec, expr) -> Optional[dict]:
+    """``{"values": [text per state], "guess": bool}`` or None (none given)."""
+    if sy.equilibrium is None:
+        return None
+    nodes = sy.equilibrium_nodes or tuple(Num(float(v)) for v in sy.equilibrium)
+    texts = sy.equilibrium_text or (None,) * len(nodes)
+    return {"values": [expr(node, t) for node, t in zip(nodes, texts)],
+            "guess": bool(sy.equilibrium_guess)}
+
+
+def equilibrium_yaml(data: Optional[dict]):
+    """The ``system.equilibrium`` value of a study file for :func:`study_to_json`'s form."""
+    if data is None:
+        return None
+    return {"guess": list(data["values"])} if data["guess"] else list(data["values"])
+
+
 def study_hash(study: Study) -> str:
     """sha256 (hex) of the canonical JSON of the resolved study.
 
@@ -190,6 +210,19 @@ def study_hash(study: Study) -> str:
         data.pop(free)
     blob = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+
+def section_hashes(study: Study) -> dict[str, str]:
+    """sha256 (hex) per section of the canonical resolved study (as :func:`study_hash`); an
+    absent section hashes its null. A run file keeps these so that a change to one section
+    leaves the results that do not depend on it (roa_cli.store.runfile)."""
+    data = study_to_json(study, canonical=True)
+    out = {}
+    for section in SECTIONS:
+        blob = json.dumps(data.get(section), sort_keys=True, separators=(",", ":"),
+                          allow_nan=False)
+        out[section] = hashlib.sha256(blob.encode("utf-8")).hexdigest()
+    return out
 
 
 def _jnum(v):
@@ -276,7 +309,8 @@ class _Reader:
         return node.items
 
     def number(self, node: YNode, path: str, *, gt: Optional[float] = None,
-               ge: Optional[float] = None, allow_inf: bool = False) -> float:
+               ge: Optional[float] = None, allow_inf: bool = False,
+               signed_inf: bool = False) -> float:
         value = None
         if isinstance(node, YScalar):
             v = node.value
@@ -284,6 +318,10 @@ class _Reader:
                 value = float(v) if not isinstance(v, int) or abs(v) < 2 ** 1023 else math.inf
             elif allow_inf and isinstance(v, str) and v.strip().lower() in _INF_TEXT:
                 value = math.inf
+            elif (allow_inf and signed_inf and isinstance(v, str)
+                  and v.strip().lower().startswith("-")
+                  and v.strip().lower()[1:] in _INF_TEXT):
+                value = -math.inf
         if value is None:
             raise self.err(f"expected a number, got {kind_name(node)}", node.line, path)
         if math.isnan(value) or (math.isinf(value) and not allow_inf):
@@ -460,14 +498,59 @@ class _Reader:
             if s not in rhs:
                 raise self.err(f"missing the right-hand side of state '{s}'",
                                m["rhs"].key_line, f"system.rhs.{s}")
-        equilibrium = None
+        eq = {}
         if "equilibrium" in m and not _is_null(m["equilibrium"].value):
-            equilibrium = self.per_state(m["equilibrium"].value, "system.equilibrium", states)
+            eq = self.equilibrium(m["equilibrium"].value, states, values)
+        domain = None
+        if "domain" in m and not _is_null(m["domain"].value):
+            domain = self.domain(m["domain"].value, states)
         spec = SystemSpec(states=states, parameters=parameters, constants=tuple(constants),
                           rhs=tuple(rhs[s][0] for s in states),
-                          rhs_text=tuple(rhs[s][1] for s in states), equilibrium=equilibrium,
-                          constants_text=tuple(constants_text))
+                          rhs_text=tuple(rhs[s][1] for s in states),
+                          constants_text=tuple(constants_text), domain=domain, **eq)
         return spec, taken
+
+    def equilibrium(self, node: YNode, states: tuple[str, ...], values: dict) -> dict:
+        """``system.equilibrium``: exact values (a list in state order or a mapping state ->
+        expression of parameters and constants), or ``{guess: ...}``, a start for Newton."""
+        path = "system.equilibrium"
+        guess = isinstance(node, YMap) and "guess" in node.entries and "guess" not in states
+        if guess:
+            entries = self.mapping(node, path, ("guess",), required=("guess",))
+            node, path = entries["guess"].value, f"{path}.guess"
+        scope = Scope(states=states, values=tuple(values), allow_states=False)
+        if not isinstance(node, (YMap, YSeq)):
+            raise self.err(f"expected a list of {len(states)} values, a mapping state -> "
+                           f"value or {{guess: [...]}}, got {kind_name(node)}", node.line, path)
+        items = self.state_items(node, path, states)
+        trees, texts, numbers = [], [], []
+        for item, where in items:
+            tree, text = self.expression(item, where, scope)
+            numbers.append(self.evaluate(tree, values, item, where, "the equilibrium"))
+            trees.append(tree)
+            texts.append(text)
+            if not math.isfinite(numbers[-1]):
+                raise self.err(f"the equilibrium must be finite, got {numbers[-1]}",
+                               item.line, where)
+        return {"equilibrium": tuple(numbers), "equilibrium_nodes": tuple(trees),
+                "equilibrium_text": tuple(texts), "equilibrium_guess": guess}
+
+    def domain(self, node: YNode, states: tuple[str, ...]) -> tuple[tuple[float, float], ...]:
+        """``system.domain``: state -> [lo, hi] (either end may be -inf/inf; states not given
+        are unbounded), where the right-hand side is defined."""
+        entries = self.free_mapping(node, "system.domain")
+        bounds = {s: (-math.inf, math.inf) for s in states}
+        for key, entry in entries.items():
+            path = f"system.domain.{key}"
+            self.check_known(key, entry.key_line, path, states, "state")
+            lo_n, hi_n = self.seq(entry.value, path, length=2)
+            lo = self.number(lo_n, f"{path}[0]", allow_inf=True, signed_inf=True)
+            hi = self.number(hi_n, f"{path}[1]", allow_inf=True, signed_inf=True)
+            if not lo < hi:
+                raise self.err(f"a domain needs lo < hi, got [{lo_n.text}, {hi_n.text}]",
+                               entry.value.line, path)
+            bounds[key] = (lo, hi)
+        return tuple(bounds[s] for s in states)
 
     def evaluate(self, tree: Node, values: dict, node: YNode, path: str, what: str) -> float:
         try:
@@ -476,9 +559,10 @@ class _Reader:
             raise self.err(f"{what} cannot be evaluated for the study's parameter values "
                            f"({exc})", node.line, path) from None
 
-    def per_state(self, node: YNode, path: str, states: tuple[str, ...], *,
-                  gt: Optional[float] = None, allow_inf: bool = False) -> tuple[float, ...]:
-        """One number per state, as a list in state order or a mapping state -> number."""
+    def state_items(self, node: YNode, path: str,
+                    states: tuple[str, ...]) -> list[tuple[YNode, str]]:
+        """(value node, key path) per state, in state order, from a list in state order or a
+        mapping state -> value (every state exactly once)."""
         if isinstance(node, YMap):
             entries = self.free_mapping(node, path)
             for key, entry in entries.items():
@@ -487,11 +571,15 @@ class _Reader:
                 if s not in entries:
                     raise self.err(f"missing a value for state '{s}'",
                                    self.lines.get(path, node.line), f"{path}.{s}")
-            return tuple(self.number(entries[s].value, f"{path}.{s}", gt=gt,
-                                     allow_inf=allow_inf) for s in states)
-        items = self.seq(node, path, length=len(states))
-        return tuple(self.number(item, f"{path}[{i}]", gt=gt, allow_inf=allow_inf)
-                     for i, item in enumerate(items))
+            return [(entries[s].value, f"{path}.{s}") for s in states]
+        return [(item, f"{path}[{i}]")
+                for i, item in enumerate(self.seq(node, path, length=len(states)))]
+
+    def per_state(self, node: YNode, path: str, states: tuple[str, ...], *,
+                  gt: Optional[float] = None, allow_inf: bool = False) -> tuple[float, ...]:
+        """One number per state, as a list in state order or a mapping state -> number."""
+        return tuple(self.number(item, where, gt=gt, allow_inf=allow_inf)
+                     for item, where in self.state_items(node, path, states))
 
     def norm(self, node: YNode, system: SystemSpec) -> NormSpec:
         m = self.mapping(node, "norm", NORM_KEYS) if not _is_null(node) else {}
@@ -654,9 +742,12 @@ class _Reader:
         kw = {}
         if "method" in m:
             kw["method"] = self.choice(m["method"].value, "solver.method", METHODS)
+        if "t_end" in m and isinstance(m["t_end"].value, YScalar) \
+                and m["t_end"].value.value == "auto":
+            kw["t_end_auto"] = True
         for key in ("rtol", "atol", "t_end", "converged_below", "escaped_above", "output_step",
                     "h_fixed"):
-            if key in m:
+            if key in m and not (key == "t_end" and kw.get("t_end_auto")):
                 kw[key] = self.number(m[key].value, f"solver.{key}", gt=0.0)
         if "h_max" in m and not _is_null(m["h_max"].value):
             kw["h_max"] = self.number(m["h_max"].value, "solver.h_max", gt=0.0)

@@ -23,8 +23,19 @@ class SystemSpec:
     constants: tuple[tuple[str, Node], ...]   # in order; each may use earlier ones
     rhs: tuple[Node, ...]                     # one per state, in state order
     rhs_text: tuple[str, ...]                 # the study text of each rhs (for messages)
+    #: the given equilibrium (or Newton's start, with ``equilibrium_guess``) at the study's
+    #: parameter values; None: none given (Newton from 0, roa_cli.equilibrium)
     equilibrium: Optional[tuple[float, ...]] = None
     constants_text: tuple[str, ...] = ()      # the study text of each constant, in order
+    #: the equilibrium's expressions (of parameters and constants), one per state, and their
+    #: study text; re-evaluated where parameters change (sweep, bifurcation)
+    equilibrium_nodes: Optional[tuple[Node, ...]] = None
+    equilibrium_text: tuple[str, ...] = ()
+    #: True: ``equilibrium: {guess: ...}``, a start that Newton refines; False: exact values
+    equilibrium_guess: bool = False
+    #: ``domain:`` per state (lo, hi) where the rhs is defined, in the study's coordinates;
+    #: None: everywhere. A trajectory leaving it is 'escaped' (docs/engine.md)
+    domain: Optional[tuple[tuple[float, float], ...]] = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +118,9 @@ class SolverSpec:
     output_step: float = 0.05
     h_fixed: float = 0.05              # rk4 step
     h_max: Optional[float] = None
+    #: ``t_end: auto``: t_end from the decay rate at x_e (roa_cli.equilibrium.auto_t_end);
+    #: ``t_end`` then holds the fallback where there is no decay rate
+    t_end_auto: bool = False
 
 
 @dataclass(frozen=True)

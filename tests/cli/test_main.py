@@ -66,10 +66,14 @@ def test_importing_the_group_imports_no_command_module():
     assert "scipy" not in mods
 
 
-def test_validate_does_not_import_the_bifurcation_code():
+def test_validate_imports_only_the_equilibrium_part_of_the_bifurcation_code():
+    # validate resolves x_e (Newton) and its stability (characteristic roots), nothing of
+    # the continuation or the periodic orbits
     mods = _imported_after(
         "from roa_cli.cli.main import main\n"
         "try:\n    main(['validate', 'studies/swing.yaml', '--json'])\n"
         "except SystemExit as e:\n    assert e.code == 0, e.code")
     assert "roa_cli.cli.validate" in mods
-    assert not any(m.startswith("roa_cli.bifurcation") for m in mods)
+    assert "roa_cli.bifurcation.equilibria" in mods
+    heavy = ("collocation", "orbits", "continuation", "floquet", "analysis", "branch")
+    assert not any(m.startswith(f"roa_cli.bifurcation.{h}") for m in mods for h in heavy)

@@ -116,7 +116,10 @@ def test_unknown_names_with_suggestions():
     err = refused("print(x1)")
     assert "unknown function 'print'" in str(err) and "did you mean" not in str(err)
     err = refused("zzz")
-    assert str(err).startswith("unknown name 'zzz' in expression")
+    assert str(err).startswith("unknown name 'zzz' (the names known here: a, at, w, tau, ye, "
+                               "pi, e, x1, x2) in expression")
+    err = refused("xx1(t - tau)")         # a delayed value of a misspelt state
+    assert "unknown function 'xx1'; did you mean 'x1'? (a state" in str(err)
 
 
 @pytest.mark.parametrize("text, message", [

@@ -78,6 +78,18 @@ def test_limit_cycles_shows_only_attractive_values(tmp_path):
     assert ax0.get_xlim()[0] <= -20.0 and len(_lines(ax0)) == 2
 
 
+def test_limit_cycles_without_an_attractive_value_draws_no_empty_box(tmp_path):
+    s = np.arange(50) / 50
+    circ = np.stack([np.cos(2 * np.pi * s), np.sin(2 * np.pi * s)], axis=1)
+    orbits = [F.OrbitProfile(0, 21.5, 7.4, s, circ, 0.5, False)]
+    for target in (None, orbits[0]):
+        fig = F.fig_limit_cycles(orbits, str(tmp_path / "lc.png"), target=target,
+                                 tau_target=21.5)
+        assert not [a for a in fig.axes if a.name == "3d"]
+        texts = [t.get_text() for a in fig.axes for t in a.texts]
+        assert any("no periodic orbit where the equilibrium is attractive" in t for t in texts)
+
+
 def test_limit_cycles_norms_curves_spans_and_marks(tmp_path):
     v = np.linspace(1, 25, 9)
     curves = [F.NormCurve("LC", v, 0.02 * v, "-"), F.NormCurve("R0", v, 0.5 + 0 * v, "o"),
