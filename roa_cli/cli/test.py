@@ -68,7 +68,7 @@ def test_command(study, phi, run, plot, t_end, backend, absolute, as_json):
         if stab is not None and not stab.stable:
             click.echo(f"x_e is UNSTABLE: rightmost characteristic root {stab.root_text()}, "
                        "so R_X = 0 whatever this trajectory does")
-        what = "the state x" if absolute else "the deviation x - x_e"
+        what = "the state itself" if absolute else "the deviation x - x_e"
         click.echo(f"phi: {phi_txt}  (theta in [{res.theta[0]:g}, 0]; {what}, "
                    f"x_e: {res.x_e.text()})")
         click.echo(f"||phi||_X = {res.norm:.6g} ({st.norm.space})")

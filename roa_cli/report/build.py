@@ -67,6 +67,17 @@ class RunData:
     def space(self) -> str:
         return self.study.norm.space
 
+    @property
+    def deviation_states(self) -> tuple[str, ...]:
+        """State labels of stored trajectories: ``(x - x_e)`` where x_e is not 0 (they are
+        deviations from x_e, docs/study-format.md "Coordinates")."""
+        from roa_cli.equilibrium import resolve
+
+        states = self.study.system.states
+        if resolve(self.study.system, self.system).is_zero:
+            return states
+        return tuple(f"({s} - {s}_e)" for s in states)
+
     def history_mask(self) -> tuple[bool, ...]:
         hist = set(self.study.norm.history)
         return tuple(s in hist for s in self.study.system.states)
@@ -114,8 +125,8 @@ def scalar_panels(rd: RunData) -> list[F.ScalarPanel]:
         for tr in trajs:
             th, phi = rd.initial_function(fam.name, tr.p)
             sols.append(F.Solution(tr.modulus, tr.p, tr.norm, tr.verdict, th, phi, tr.t, tr.x))
-        panels.append(F.ScalarPanel(fam.name, fam.phi, fam.states, rd.system.tau_max, fam.R_hat,
-                                    sols))
+        panels.append(F.ScalarPanel(fam.name, fam.phi, rd.deviation_states, rd.system.tau_max,
+                                    fam.R_hat, sols))
     if not panels:
         raise Skip("no family of /scan has trajectories on a ray (star scheme)")
     return panels
@@ -187,7 +198,7 @@ def secondary_data(rd: RunData) -> F.SecondaryCurve:
             b.name in [x.name for x in rd.study.families]:
         phi_theta, phi_x = rd.initial_function(b.name, b.p)
     return F.SecondaryCurve(
-        family=b.name, t=t, r=r, R_hat_T=b.R_hat_T, t_min=b.t_min, states=rd.study.system.states,
+        family=b.name, t=t, r=r, R_hat_T=b.R_hat_T, t_min=b.t_min, states=rd.deviation_states,
         history=rd.history_mask(), seg_theta=None if seg is None else seg.theta,
         seg_x=None if seg is None else seg.values, phi_theta=phi_theta, phi_x=phi_x,
         phi_norm=b.source_norm, p=None if b.p is None else np.asarray(b.p), space=rd.space,

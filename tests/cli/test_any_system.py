@@ -310,3 +310,40 @@ def test_t_end_auto_comes_from_the_rightmost_root(roa, tmp_path):
 
     rate = -lambertw(-1.0, 0).real
     assert t_end == pytest.approx(2 * (math.log(2.0 / 1e-3) / rate + 1.0), abs=0.05)
+
+
+BLOWFLIES = """\
+format: roa/1
+name: Nicholson's blowflies
+system:
+  states: [N]
+  parameters: {P: 2, delta: 1, tau: 1}
+  rhs:
+    N: P*N(t - tau)*exp(-N(t - tau)) - delta*N
+  equilibrium: [log(P/delta)]
+  domain: {N: [0, .inf]}
+norm: {space: pc}
+families:
+  - name: constant
+    params: [p]
+    phi: {N: p}
+scan: {scheme: star, rays: 2, radius: [0, 2], step: 0.25, tolerance: 1.0e-3}
+solver: {t_end: 60}
+sweep:
+  parameter: P
+  values: [1.5, 5]
+"""
+
+
+def test_sweep_follows_an_equilibrium_given_as_an_expression(roa, tmp_path):
+    # Nicholson's blowflies (Gurney, Blythe, Nisbet 1980): x_e = ln(P / delta) moves with P,
+    # N = 0 is an equilibrium at distance ln(P / delta) and negative N leave the domain, so
+    # R_hat over constants is ln P at every sweep value
+    study = _write(tmp_path, "b.yaml", BLOWFLIES)
+    out = roa("sweep", study, "-o", tmp_path / "b.h5", "--no-secondary", "--quiet", "--json")
+    assert out.exit_code == 0, out.stderr
+    for point in out.json["values"]:
+        P = point["value"]
+        assert point["status"] == "bounded", point
+        assert math.log(P) <= point["R_hat"] <= math.log(P) + 1.1e-3
+        assert point["reason"] is None
