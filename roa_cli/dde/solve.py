@@ -6,10 +6,15 @@ r(t_k) = ||x_{t_k}||_X with the study's norm, and decides:
 
 - ``converged`` at the first t_k with r(t_k) < converged_below (the whole last delay-width
   segment is small, not just x(t));
-- ``diverged`` as soon as an accepted step has |x_i| > diverged_above[i] or a non-finite value;
-- ``failed`` on a step-size underflow or the step limit (with the reason), never 'converged';
+- ``diverged`` as soon as an accepted step has |x_i| > diverged_above[i] or a non-finite value,
+  or when no step size gives a finite value (the rhs is not defined there);
+- ``failed`` on a step-size underflow with finite stages or the step limit (with the reason),
+  never 'converged';
+- ``escaped`` where the initial function or a sample leaves ``system.domain``;
 - at t_end: ``escaped`` if r(t_end) >= escaped_above, else ``undecided`` (a trajectory that
   shadows an unstable orbit is not evidence of non-convergence).
+
+The system is in deviation coordinates (roa_cli.equilibrium): x here is x - x_e.
 
 Decided trajectories leave the batch at once. Time advances in chunks of output samples; after
 each chunk the samples and r of every row are handed to a sink (the HDF5 writer) and then
@@ -409,7 +414,7 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     b.ids = np.arange(B)
     b.t = np.zeros(B)
     b.y = table.initial_state().astype(float).copy()
-    b.status = np.zeros(B, dtype=np.int8)        # 0 running, 1 diverged, 2 failed
+    b.status = np.zeros(B, dtype=np.int8)   # 0 running, 1 diverged, 2 failed, 3 escaped (domain)
     b.t_stop = np.full(B, np.nan)
     b.reason_idx = np.zeros(B, dtype=np.int64)
     b.steps = np.zeros(B, dtype=np.int64)
@@ -448,13 +453,14 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
         b.reason_idx[bad0] = len(reasons) - 1
     domain = _domain_bounds(system)
     if domain is not None:     # an initial function outside the domain escapes at t = 0
+        shift = _shift(system)
         for row, j, value in _outside_initial(table, *domain):
             if b.status[row] == 0:
                 b.status[row] = 3
                 b.t_stop[row] = 0.0
                 reasons.append(why_text.outside_domain(
-                    b.state_names, j, value + _shift(system)[j], domain[0][j] + _shift(system)[j],
-                    domain[1][j] + _shift(system)[j], 0.0, initial=True))
+                    b.state_names, j, value + shift[j], domain[0][j] + shift[j],
+                    domain[1][j] + shift[j], 0.0, initial=True))
                 b.reason_idx[row] = len(reasons) - 1
 
     L = max(1, int(round(options.chunk_time / dt)))
