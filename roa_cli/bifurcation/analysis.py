@@ -21,8 +21,8 @@ import numpy as np
 
 from roa_cli.bifurcation._norm import constant_function_norm
 from roa_cli.bifurcation.branch import Branch, ParameterFamily, continue_branch
-from roa_cli.bifurcation.equilibria import (SOBOL_LOG2, EquilibriumError, box_bounds,
-                                            find_equilibria, linearise, refine_equilibrium)
+from roa_cli.bifurcation.equilibria import (SOBOL_LOG2, EquilibriumError, EquilibriumSearch,
+                                            linearise, refine_equilibrium, search_equilibria)
 from roa_cli.bifurcation.hopf import HopfPoint, RealCrossing, refine_crossings
 from roa_cli.bifurcation.roots import RootSet, rightmost_roots
 from roa_cli.errors import StudyError
@@ -32,6 +32,9 @@ log = logging.getLogger(__name__)
 
 #: rightmost roots reported per equilibrium
 RIGHTMOST = 6
+#: characteristic roots are computed for the equilibrium of interest and the ROOTS_FOR
+#: nearest others (the farther ones are listed with their distance only)
+ROOTS_FOR = 24
 
 
 @dataclass
@@ -45,19 +48,24 @@ class EquilibriumReport:
     norm: float
     distance: float
     of_interest: bool
-    roots: RootSet
+    #: None when the roots were not computed (beyond the ROOTS_FOR nearest)
+    roots: Optional[RootSet]
+    designs: dict = field(default_factory=dict)
 
     @property
     def rightmost(self) -> np.ndarray:
-        return self.roots.rightmost(RIGHTMOST)
+        return np.zeros(0, complex) if self.roots is None else self.roots.rightmost(RIGHTMOST)
 
     @property
-    def unstable(self) -> int:
-        return self.roots.unstable_count()
+    def unstable(self) -> Optional[int]:
+        return None if self.roots is None else self.roots.unstable_count()
 
     @property
-    def stable(self) -> bool:
-        """All roots in the open left half-plane (a root on the axis is not stable)."""
+    def stable(self) -> Optional[bool]:
+        """All roots in the open left half-plane (a root on the axis is not stable); None
+        when the roots were not computed."""
+        if self.roots is None:
+            return None
         return bool(self.roots.roots.size == 0 or self.roots.roots[0].real < 0.0)
 
 
@@ -75,6 +83,7 @@ class BifurcationResult:
     equilibria: list[EquilibriumReport]
     box: tuple[np.ndarray, np.ndarray]
     starts: int
+    search: Optional[EquilibriumSearch] = None
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
     #: part 2 (periodic orbits), None when not computed
@@ -90,6 +99,30 @@ class BifurcationResult:
         """The smallest distance of another equilibrium (prop:invSet_notInDOA), or None."""
         d = [e.distance for e in self.equilibria if not e.of_interest]
         return min(d) if d else None
+
+    def nearest(self) -> list[EquilibriumReport]:
+        """The other equilibria at the distance R_hat_EQ (to 1e-9 relative): symmetric copies
+        of one another in a symmetric system."""
+        r = self.R_hat_EQ
+        if r is None:
+            return []
+        return [e for e in self.equilibria
+                if not e.of_interest and e.distance <= r * (1 + 1e-9) + 1e-300]
+
+    def search_summary(self) -> dict:
+        """How the equilibria were searched and how complete the list is (JSON
+        ``equilibrium_search``, docs/bifurcation.md)."""
+        s = self.search
+        near = self.nearest()
+        out = {"found": len(self.equilibria), "others": len(self.equilibria) - 1,
+               "starts": self.starts, "designs": {} if s is None else dict(s.designs),
+               "converged": None if s is None else s.converged,
+               "unseen_share": None if s is None else s.unseen,
+               "nearest_count": len(near),
+               "nearest_starts": {k: int(sum(e.designs.get(k, 0) for e in near))
+                                  for k in ({} if s is None else s.designs)},
+               "roots_computed": sum(1 for e in self.equilibria if e.roots is not None)}
+        return out
 
     def stability_intervals(self) -> list[dict]:
         """[{from, to, unstable}] along the range; boundaries at the refined crossings."""
@@ -147,22 +180,33 @@ def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
         return constant_function_norm(x, norm.space, system.states, norm.history, norm.outer,
                                       tau_max)
 
-    found = find_equilibria(target_system, spec.box, x_ref=x_interest,
-                            extra_starts=x_interest[None, :], log2=log2)
-    box = box_bounds(target_system, spec.box, x_interest)
+    search = search_equilibria(target_system, spec.box, x_ref=x_interest,
+                               extra_starts=x_interest[None, :], log2=log2)
     reports = []
-    for e in found:
-        lin = linearise(target_system, e.x)
+    for e in search.equilibria:
         of_interest = bool(np.max(np.abs(e.x - x_interest)) <= 1e-6 * (1 + np.max(np.abs(e.x))))
         reports.append(EquilibriumReport(
             x=e.x, starts=e.starts, residual=e.residual, norm=cnorm(e.x),
-            distance=cnorm(e.x - x_interest), of_interest=of_interest,
-            roots=rightmost_roots(lin, rightmost)))
+            distance=cnorm(e.x - x_interest), of_interest=of_interest, roots=None,
+            designs=e.designs))
     reports.sort(key=lambda r: (not r.of_interest, r.distance))
+    for r in reports[:ROOTS_FOR + 1]:
+        r.roots = rightmost_roots(linearise(target_system, r.x), rightmost)
     result = BifurcationResult(
         parameter=spec.parameter, range=(lo, hi), target=spec.target, states=system.states,
         norm_space=norm.space, x_interest=x_interest, branch=branch, hopf=hopf,
-        real_crossings=real, equilibria=reports, box=box, starts=2 ** log2 + 2)
+        real_crossings=real, equilibria=reports, box=search.box, starts=search.starts,
+        search=search)
+    if search.unseen > 0.05:
+        result.notes.append(
+            f"the equilibrium list is not complete: {len(reports)} found from {search.starts} "
+            f"starts, and about {100 * search.unseen:.0f}% of further box starts would find one "
+            f"not yet listed (equilibria reached by one start only); R_hat_EQ rests on the "
+            f"nearest found")
+    if len(reports) > ROOTS_FOR + 1:
+        result.notes.append(f"characteristic roots computed for the {ROOTS_FOR} nearest other "
+                            f"equilibria only ({len(reports) - ROOTS_FOR - 1} farther ones are "
+                            f"listed with their distance)")
     if branch.ended_early:
         result.notes.append(branch.ended_early)
     if not all(pt.roots.complete for pt in branch.points):

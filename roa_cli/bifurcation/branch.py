@@ -177,9 +177,16 @@ def _match(a: np.ndarray, b: np.ndarray) -> tuple[list[tuple[int, int]], np.ndar
     return list(zip(r.tolist(), c.tolist())), cost[r, c]
 
 
+def _expanded(rs: RootSet) -> np.ndarray:
+    """The roots repeated by their multiplicity: a double root is two roots to match (it may
+    be split into two nearby roots at the next point, and both copies may cross)."""
+    return np.repeat(rs.roots, np.maximum(np.asarray(rs.multiplicity, dtype=int), 1))
+
+
 def compare(prev: RootSet, new: RootSet, margin: float) -> tuple[bool, float, list]:
-    """(acceptable, largest movement of watched roots, crossings [(before, after)])."""
-    a, b = prev.roots, new.roots
+    """(acceptable, largest movement of watched roots, crossings [(before, after)]); a
+    multiple root crossing gives one crossing per copy."""
+    a, b = _expanded(prev), _expanded(new)
     pairs, dist = _match(a, b)
     watch_a = a.real >= -margin
     watch_b = b.real >= -margin
@@ -276,7 +283,8 @@ def continue_branch(family: ParameterFamily, lo: float, hi: float, *,
 
 
 def _loose_crossings(prev: RootSet, new: RootSet):
-    pairs, _ = _match(prev.roots, new.roots)
-    out = [(complex(prev.roots[i]), complex(new.roots[j])) for i, j in pairs
-           if (prev.roots[i].real > 0) != (new.roots[j].real > 0)]
+    a, b = _expanded(prev), _expanded(new)
+    pairs, _ = _match(a, b)
+    out = [(complex(a[i]), complex(b[j])) for i, j in pairs
+           if (a[i].real > 0) != (b[j].real > 0)]
     return True, 0.0, out

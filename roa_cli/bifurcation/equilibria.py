@@ -16,7 +16,7 @@ Shapes: a batch of points is (B, n); one point is (n,).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import qmc
@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 
 #: log2 of the number of Sobol starts
 SOBOL_LOG2 = 10
+#: log2 of the number of Sobol directions of the rays from x_ref (plus the 2n axis directions)
+RAY_LOG2 = 5
+#: start points per ray
+RAY_RADII = 12
 #: Newton stops when ||f|| <= RES_TOL (1 + ||x||) and the step is below STEP_TOL (1 + ||x||)
 RES_TOL = 1.0e-12
 STEP_TOL = 1.0e-11
@@ -50,6 +54,8 @@ class Equilibrium:
     x: np.ndarray
     starts: int
     residual: float
+    #: starts per design that reached it
+    designs: dict = field(default_factory=dict)
 
 
 def linearise(system, x: np.ndarray) -> LinearDDE:
@@ -64,18 +70,40 @@ def _jacobian(system, x: np.ndarray) -> np.ndarray:
     return A0 + A.sum(axis=0)
 
 
-def newton(system, x0: np.ndarray, *, maxit: int = MAXIT) -> tuple[np.ndarray, np.ndarray,
-                                                                     np.ndarray]:
+def _deflation_gradient(x: np.ndarray, known: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """grad log m(x) (B, n) of the deflation factor m(x) = prod_r (1/||e_r||^2 + 1),
+    e_r = (x - known_r) / scale (Farrell, Birkisson and Funke 2015, power 2, shift 1)."""
+    e = (x[:, None, :] - known[None, :, :]) / scale          # (B, R, n)
+    q = np.maximum(np.einsum("brn,brn->br", e, e), 1e-300)   # ||e_r||^2
+    return np.einsum("br,brn->bn", -2.0 / (q * (1.0 + q)), e) / scale
+
+
+def newton(system, x0: np.ndarray, *, maxit: int = MAXIT, deflate: np.ndarray | None = None,
+           scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Damped Newton on f(x, ..., x) = 0 for a batch of starts x0 (B, n).
 
     Returns (x (B, n), converged (B,) bool, residual (B,) = ||f(x)||_2). The step solves
     J dx = -f by least squares (a singular J does not stop the batch); it is halved up to 8
-    times while ||f|| does not decrease. Non-finite iterates are marked not converged.
+    times while the merit ||f|| does not decrease. Non-finite iterates are marked not
+    converged. ``deflate`` (R, n): known roots removed by deflation, Newton on m(x) f(x)
+    (:func:`_deflation_gradient`, distances scaled by ``scale`` (n,)): the step is the
+    Newton step d of f divided by 1 - grad log m . d, the merit m(x) ||f||.
     """
     x = np.array(x0, dtype=float, copy=True).reshape(-1, system.n)
     B = x.shape[0]
     active = np.ones(B, dtype=bool)
     done = np.zeros(B, dtype=bool)
+    defl = None if deflate is None or len(deflate) == 0 else \
+        np.asarray(deflate, dtype=float).reshape(-1, system.n)
+    sc = np.ones(system.n) if scale is None else np.asarray(scale, dtype=float)
+
+    def merit(xs, r):
+        if defl is None:
+            return r
+        e = (xs[:, None, :] - defl[None, :, :]) / sc
+        q = np.maximum(np.einsum("brn,brn->br", e, e), 1e-300)
+        return r * np.exp(np.sum(np.log1p(1.0 / q), axis=1))
+
     with np.errstate(all="ignore"):
         F = system.equilibrium_residual(x)
         res = np.linalg.norm(F, axis=1)
@@ -89,12 +117,16 @@ def newton(system, x0: np.ndarray, *, maxit: int = MAXIT) -> tuple[np.ndarray, n
             J[~np.all(np.isfinite(J), axis=(1, 2))] = np.eye(system.n)
             step = -np.einsum("bij,bj->bi", np.linalg.pinv(J, rcond=1e-13),
                               np.where(finite[:, None], Fi, 0.0))
+            mi = merit(xi, ri)
+            if defl is not None:
+                gd = np.einsum("bn,bn->b", _deflation_gradient(xi, defl, sc), step)
+                step = step / np.where(np.abs(1.0 - gd) > 1e-12, 1.0 - gd, 1e-12)[:, None]
             alpha = np.ones(idx.size)
             xn = xi + step
             Fn = system.equilibrium_residual(xn)
             rn = np.linalg.norm(Fn, axis=1)
             for _ in range(8):
-                worse = ~(rn < ri) & (ri > RES_TOL * (1 + np.abs(xi).max(axis=1)))
+                worse = ~(merit(xn, rn) < mi) & (ri > RES_TOL * (1 + np.abs(xi).max(axis=1)))
                 worse &= finite
                 if not worse.any():
                     break
@@ -103,9 +135,9 @@ def newton(system, x0: np.ndarray, *, maxit: int = MAXIT) -> tuple[np.ndarray, n
                 Fn[worse] = system.equilibrium_residual(xn[worse])
                 rn[worse] = np.linalg.norm(Fn[worse], axis=1)
             x[idx], F[idx], res[idx] = xn, Fn, rn
-            scale = 1.0 + np.abs(xn).max(axis=1)
-            small = (rn <= RES_TOL * scale) & \
-                (np.abs(alpha[:, None] * step).max(axis=1) <= STEP_TOL * scale)
+            size = 1.0 + np.abs(xn).max(axis=1)
+            small = (rn <= RES_TOL * size) & \
+                (np.abs(alpha[:, None] * step).max(axis=1) <= STEP_TOL * size)
             bad = ~np.isfinite(rn) | ~np.all(np.isfinite(xn), axis=1)
             done[idx[small & ~bad]] = True
             active[idx[small | bad]] = False
@@ -140,36 +172,123 @@ def start_design(lo: np.ndarray, hi: np.ndarray, log2: int = SOBOL_LOG2) -> np.n
     return np.vstack([pts, (lo + hi)[None, :] / 2.0])
 
 
-def find_equilibria(system, box: dict | None = None, *, x_ref: np.ndarray | None = None,
-                    extra_starts: np.ndarray | None = None,
-                    log2: int = SOBOL_LOG2) -> list[Equilibrium]:
-    """Every equilibrium found in the box (see the module docstring), sorted by norm ||x||_2.
+def ray_starts(lo: np.ndarray, hi: np.ndarray, x_ref: np.ndarray, log2: int = RAY_LOG2,
+               radii: int = RAY_RADII) -> tuple[np.ndarray, int]:
+    """Starts on rays from x_ref: the 2n axis directions and 2^log2 Sobol directions (in
+    box-scaled coordinates), each at ``radii`` equal fractions j / radii of the distance to the
+    box's boundary. Returns (starts (D * radii, n), D); the first D starts are the innermost
+    point of every ray."""
+    lo, hi, x_ref = (np.asarray(v, dtype=float) for v in (lo, hi, x_ref))
+    n = lo.size
+    half = (hi - lo) / 2.0
+    axes = np.vstack([np.eye(n), -np.eye(n)])
+    sob = 2.0 * qmc.Sobol(d=n, scramble=False).random_base2(log2) - 1.0
+    dirs = np.vstack([axes, sob[np.linalg.norm(sob, axis=1) > 1e-12]])
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    step = dirs * half                                       # x units per unit of s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        to_hi = np.where(step > 0, (hi - x_ref) / step, np.inf)
+        to_lo = np.where(step < 0, (lo - x_ref) / step, np.inf)
+    s_max = np.minimum(to_hi, to_lo).min(axis=1)             # where the ray leaves the box
+    keep = np.isfinite(s_max) & (s_max > 0)
+    dirs, step, s_max = dirs[keep], step[keep], s_max[keep]
+    frac = np.arange(1, radii + 1) / radii
+    pts = x_ref + (frac[:, None, None] * s_max[None, :, None]) * step[None, :, :]
+    return pts.reshape(-1, n), dirs.shape[0]
 
-    ``x_ref`` (default 0) centres the default ranges of states missing from ``box``;
-    ``extra_starts`` (S, n) are added to the design.
+
+@dataclass
+class EquilibriumSearch:
+    """The equilibria found in the box and what the search did.
+
+    ``designs``: starts per design (``sobol`` in the box, ``rays`` from x_ref, ``deflation``:
+    deflated Newton from the innermost ray points, ``given``); ``converged``: starts that
+    ended at an equilibrium inside the box; ``unseen``: the Good-Turing estimate of the share
+    of further Sobol starts that would find an equilibrium not yet listed (equilibria reached
+    by exactly one Sobol start / Sobol starts); 0 means every Sobol start found a listed one
+    at least twice, near 1 that the list is far from complete.
     """
-    n = system.n
-    x_ref = np.zeros(n) if x_ref is None else np.asarray(x_ref, dtype=float)
-    lo, hi = box_bounds(system, box, x_ref)
-    starts = start_design(lo, hi, log2)
-    if extra_starts is not None:
-        starts = np.vstack([starts, np.asarray(extra_starts, dtype=float).reshape(-1, n)])
-    x, ok, res = newton(system, starts)
-    slack = 1e-9 * (1.0 + np.abs(hi - lo))
-    inside = ok & np.all((x >= lo - slack) & (x <= hi + slack), axis=1)
-    found: list[list] = []     # [x, count, residual]
-    for xi, ri in zip(x[inside], res[inside]):
+
+    equilibria: list[Equilibrium]
+    designs: dict
+    converged: int
+    unseen: float
+    box: tuple[np.ndarray, np.ndarray]
+
+    @property
+    def starts(self) -> int:
+        return int(sum(self.designs.values()))
+
+
+def _merge(found: list, x: np.ndarray, res: np.ndarray, tag: int, counts: list) -> None:
+    """Add converged points to ``found`` ([x, count, residual, per-design counts])."""
+    for xi, ri in zip(x, res):
         for item in found:
             if np.max(np.abs(item[0] - xi)) <= SAME_TOL * (1.0 + np.max(np.abs(xi))):
                 item[1] += 1
+                item[3][tag] += 1
                 if ri < item[2]:
                     item[0], item[2] = xi, ri
                 break
         else:
-            found.append([xi, 1, ri])
-    log.info("equilibria: %d of %d starts converged inside the box, %d distinct",
-             int(inside.sum()), starts.shape[0], len(found))
+            c = [0] * len(counts)
+            c[tag] = 1
+            found.append([xi, 1, ri, c])
+
+
+def search_equilibria(system, box: dict | None = None, *, x_ref: np.ndarray | None = None,
+                      extra_starts: np.ndarray | None = None, log2: int = SOBOL_LOG2,
+                      ray_log2: int = RAY_LOG2, radii: int = RAY_RADII,
+                      deflation: bool = True) -> EquilibriumSearch:
+    """Every equilibrium found in the box (module docstring), sorted by norm ||x||_2.
+
+    ``x_ref`` (default 0) centres the rays and the default ranges of states missing from
+    ``box``; ``extra_starts`` (S, n) are added. ``ray_log2 < 0`` skips the rays (and the
+    deflation that starts on them).
+    """
+    n = system.n
+    x_ref = np.zeros(n) if x_ref is None else np.asarray(x_ref, dtype=float)
+    lo, hi = box_bounds(system, box, x_ref)
+    slack = 1e-9 * (1.0 + np.abs(hi - lo))
+    scale = np.maximum((hi - lo) / 2.0, 1e-12)
+    designs = {"sobol": start_design(lo, hi, log2)}
+    inner = np.zeros((0, n))
+    if ray_log2 >= 0:
+        designs["rays"], D = ray_starts(lo, hi, x_ref, ray_log2, radii)
+        inner = designs["rays"][:D]
+    if extra_starts is not None:
+        designs["given"] = np.asarray(extra_starts, dtype=float).reshape(-1, n)
+    names = list(designs) + (["deflation"] if deflation and inner.size else [])
+    found: list[list] = []
+    converged = 0
+
+    def run(tag, starts, deflate=None):
+        nonlocal converged
+        x, ok, res = newton(system, starts, deflate=deflate, scale=scale)
+        inside = ok & np.all((x >= lo - slack) & (x <= hi + slack), axis=1)
+        converged += int(inside.sum())
+        _merge(found, x[inside], res[inside], names.index(tag), names)
+
+    for tag, starts in designs.items():
+        run(tag, starts)
+    if "deflation" in names:
+        # deflate x_ref and everything found: Newton from next to x_ref must go elsewhere
+        known = np.vstack([x_ref[None, :]] + [f[0][None, :] for f in found])
+        run("deflation", inner, deflate=known)
+        designs["deflation"] = inner
+    k = names.index("sobol")
+    single = sum(1 for f in found if f[3][k] == 1)
+    unseen = single / designs["sobol"].shape[0]
+    log.info("equilibria: %d of %d starts converged inside the box, %d distinct "
+             "(unseen share %.2f)", converged, sum(len(v) for v in designs.values()),
+             len(found), unseen)
     out = [Equilibrium(x=np.where(np.abs(f[0]) < 1e-14, 0.0, f[0]), starts=int(f[1]),
-                       residual=float(f[2])) for f in found]
+                       residual=float(f[2]), designs=dict(zip(names, f[3]))) for f in found]
     out.sort(key=lambda e: (float(np.linalg.norm(e.x)), tuple(e.x)))
-    return out
+    return EquilibriumSearch(equilibria=out, designs={k: int(len(v)) for k, v in designs.items()},
+                             converged=converged, unseen=float(unseen), box=(lo, hi))
+
+
+def find_equilibria(system, box: dict | None = None, **kwargs) -> list[Equilibrium]:
+    """The equilibria of :func:`search_equilibria` (the list only)."""
+    return search_equilibria(system, box, **kwargs).equilibria

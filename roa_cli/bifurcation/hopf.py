@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,6 +56,8 @@ class HopfPoint:
     residual: float
     vector: np.ndarray
     method: str = "newton"
+    #: pairs of roots crossing together (2 at a double Hopf point of a symmetric system)
+    multiplicity: int = 1
 
     @property
     def direction(self) -> str:
@@ -72,6 +74,7 @@ class RealCrossing:
     residual: float
     vector: np.ndarray
     method: str = "newton"
+    multiplicity: int = 1
 
     @property
     def direction(self) -> str:
@@ -251,6 +254,26 @@ def refine_crossings(family: ParameterFamily, branch: Branch):
             speed = root_speed(family, 0.0, p, v)
             real.append(RealCrossing(value=p, d_lambda_dp=speed.real, residual=res,
                                      vector=np.real(v), method=method))
-    hopf.sort(key=lambda h: h.value)
-    real.sort(key=lambda r: r.value)
-    return hopf, real
+    return _merged(hopf, "omega"), _merged(real, None)
+
+
+#: two refined crossings are one multiple point when value (and omega) agree to this (relative)
+SAME_POINT = 1.0e-8
+
+
+def _merged(points: list, freq: str | None) -> list:
+    """Sorted by value; crossings refined to the same point (several root pairs crossing at
+    once) become one point whose ``multiplicity`` counts them."""
+    out: list = []
+    for pt in sorted(points, key=lambda h: h.value):
+        for i, q in enumerate(out):
+            same = abs(q.value - pt.value) <= SAME_POINT * max(1.0, abs(pt.value))
+            if freq is not None:
+                same &= abs(getattr(q, freq) - getattr(pt, freq)) <= \
+                    SAME_POINT * max(1.0, abs(getattr(pt, freq)))
+            if same:
+                out[i] = replace(q, multiplicity=q.multiplicity + pt.multiplicity)
+                break
+        else:
+            out.append(pt)
+    return out
