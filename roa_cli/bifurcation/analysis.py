@@ -129,14 +129,23 @@ class BifurcationResult:
         pts = self.branch.points
         if not pts:
             return []
-        marks = sorted([h.value for h in self.hopf] + [r.value for r in self.real_crossings])
+        # each refined crossing with the change of the unstable count it makes
+        marks = sorted([(h.value, 2 * h.multiplicity * (1 if h.d_re_dp > 0 else -1))
+                        for h in self.hopf] +
+                       [(r.value, r.multiplicity * (1 if r.d_lambda_dp > 0 else -1))
+                        for r in self.real_crossings])
         out = [{"from": pts[0].p, "to": None, "unstable": pts[0].unstable}]
         for a, b in zip(pts[:-1], pts[1:]):
             if b.unstable != a.unstable:
-                inside = [v for v in marks if a.p <= v <= b.p]
-                cut = inside[-1] if inside else 0.5 * (a.p + b.p)
-                out[-1]["to"] = cut
-                out.append({"from": cut, "to": None, "unstable": b.unstable})
+                inside = [(v, d) for v, d in marks if a.p <= v <= b.p]
+                counts = list(np.cumsum([a.unstable] + [d for _, d in inside]))
+                if inside and counts[-1] == b.unstable:
+                    cuts = list(zip([v for v, _ in inside], counts[1:]))   # every crossing
+                else:
+                    cuts = [(inside[-1][0] if inside else 0.5 * (a.p + b.p), b.unstable)]
+                for cut, count in cuts:
+                    out[-1]["to"] = cut
+                    out.append({"from": cut, "to": None, "unstable": int(count)})
         out[-1]["to"] = pts[-1].p
         return out
 
@@ -260,16 +269,20 @@ def to_json(result: BifurcationResult) -> dict:
         "parameter": result.parameter,
         "hopf": [{"value": h.value, "omega": h.omega, "direction": h.direction,
                   "period": 2.0 * math.pi / h.omega, "d_re_dp": h.d_re_dp,
-                  "residual": h.residual} for h in result.hopf],
+                  "residual": h.residual, "multiplicity": h.multiplicity}
+                 for h in result.hopf],
         "equilibria": [{"x": e.x.tolist(), "norm": e.norm, "stable": e.stable,
                         "rightmost": _roots_json(e.rightmost), "unstable": e.unstable,
                         "distance": e.distance, "of_interest": e.of_interest,
-                        "starts": e.starts} for e in result.equilibria],
+                        "starts": e.starts, "designs": dict(e.designs)}
+                       for e in result.equilibria],
+        "equilibrium_search": result.search_summary(),
         "orbits": [],
         "R_hat_LC": None,
         "R_hat_EQ": r_eq,
         "real_crossings": [{"value": c.value, "direction": c.direction,
-                            "d_lambda_dp": c.d_lambda_dp} for c in result.real_crossings],
+                            "d_lambda_dp": c.d_lambda_dp, "multiplicity": c.multiplicity}
+                           for c in result.real_crossings],
         "stability": result.stability_intervals(),
         "range": list(result.range),
         "target": result.target,

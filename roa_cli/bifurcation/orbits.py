@@ -570,7 +570,8 @@ class OrbitAnalysis:
             if progress is not None:
                 progress((k + 1) / max(1, len(hopf)))
         curves = [self.curve(br) for br in branches]
-        emergence = [self.emergence(br, unstable_beyond) for br in branches]
+        emergence = [self.emergence(br, unstable_beyond, h.multiplicity)
+                     for br, h in zip(branches, hopf)]
         failures = [f.describe(self.parameter) + f" (branch {br.index})"
                     for br in branches for f in br.failures]
         at_target: list[TargetOrbit] = []
@@ -592,22 +593,25 @@ class OrbitAnalysis:
         return result
 
     @staticmethod
-    def emergence(br: OrbitBranch, unstable_beyond=None) -> dict:
+    def emergence(br: OrbitBranch, unstable_beyond=None, multiplicity: int = 1) -> dict:
         """Sub- or supercriticality and its check against stability.
 
         Near the Hopf point the orbit's multipliers are exp(lambda T) of the equilibrium's
         other roots, the trivial 1 and one near 1 that is outside the unit circle iff the
         orbit is subcritical. With U the equilibrium's unstable roots on the side where the
         orbits are, the first orbit has U + 1 unstable multipliers if subcritical (the
-        crossing pair is stable there) and U - 2 if supercritical."""
-        out = {"criticality": br.criticality, "side": br.emerges}
+        crossing pair is stable there) and U - 2 if supercritical. At a multiple Hopf point
+        (``multiplicity`` > 1 pairs at the same omega) the other pairs give multipliers at 1
+        as well, so the count does not decide: ``consistent`` is None."""
+        out = {"criticality": br.criticality, "side": br.emerges,
+               "hopf_multiplicity": int(multiplicity)}
         first = br.orbits[0] if br.orbits else None
         u = first.unstable if first is not None else None
         out["orbit_unstable"] = u
         U = unstable_beyond(br.hopf_value, br.emerges) if (unstable_beyond is not None and
                                                           br.emerges != 0) else None
         out["equilibrium_unstable"] = U
-        if U is None or u is None:
+        if U is None or u is None or multiplicity > 1:
             out["expected"] = None
             out["consistent"] = None
         else:

@@ -21,14 +21,49 @@ def _c(z: complex) -> str:
     return f"{z.real:.6g} {sign} {abs(z.imag):.6g}i"
 
 
+#: other equilibria listed in the text report (all of them are in --json and RUN.h5)
+LISTED = 10
+#: "double", "triple" Hopf points
+_TIMES = {2: "double", 3: "triple"}
+
+
+def named(states, x) -> str:
+    """A point as ``name = value`` pairs in the study's state names; with more than 4 states
+    the zero components are summarised."""
+    x = [float(v) for v in x]
+    pairs = [(s, v) for s, v in zip(states, x)]
+    if len(pairs) > 4:
+        nz = [(s, v) for s, v in pairs if v != 0.0]
+        text = ", ".join(f"{s} = {v:.6g}" for s, v in nz)
+        if len(nz) == len(pairs):
+            return text
+        return (text + ", others 0") if nz else "every state 0"
+    return ", ".join(f"{s} = {v:.6g}" for s, v in pairs)
+
+
+def _multiplicity(m: int) -> str:
+    return "" if m <= 1 else f"  [{_TIMES.get(m, f'{m}-fold')}: {m} pairs of roots]"
+
+
+def _equilibrium_line(result: BifurcationResult, e) -> str:
+    if e.stable is None:
+        state = "roots not computed"
+    else:
+        state = "stable" if e.stable else f"unstable ({e.unstable} roots Re > 0)"
+        lam = _c(complex(e.rightmost[0])) if e.rightmost.size else "none found"
+        state += f", rightmost root {lam}"
+    return (f"  {named(result.states, e.x)}: distance {e.distance:.6g}, norm {e.norm:.6g}, "
+            f"{state}")
+
+
 def render(result: BifurcationResult) -> str:
     """The human-readable report."""
     p = result.parameter
     lo, hi = result.range
+    states = result.states
     lines = [f"bifurcation parameter {p} on [{lo:g}, {hi:g}], continued from {p} = "
              f"{result.start:g} ({len(result.branch.points)} points)"]
-    lines.append("stability of the equilibrium of interest "
-                 f"x_e = [{', '.join(f'{v:.6g}' for v in result.x_interest)}]:")
+    lines.append(f"stability of the equilibrium of interest ({named(states, result.x_interest)}):")
     for iv in result.stability_intervals():
         what = "stable" if iv["unstable"] == 0 else f"unstable ({iv['unstable']} roots Re > 0)"
         lines.append(f"  {p} in [{iv['from']:.10g}, {iv['to']:.10g}]: {what}")
@@ -36,22 +71,38 @@ def render(result: BifurcationResult) -> str:
         lines.append("Hopf points:")
         for h in result.hopf:
             lines.append(f"  {p} = {h.value:.12g}  omega = {h.omega:.12g}  "
-                         f"(period {2 * math.pi / h.omega:.6g})  {h.direction}")
+                         f"(period {2 * math.pi / h.omega:.6g})  {h.direction}"
+                         f"{_multiplicity(h.multiplicity)}")
     else:
         lines.append("Hopf points: none in the range")
     for c in result.real_crossings:
-        lines.append(f"real root through 0 at {p} = {c.value:.12g} ({c.direction})")
-    lines.append(f"equilibria at {p} = {result.target:g} in the box "
-                 f"({len(result.equilibria)} found, norm: {result.norm_space}):")
-    for e in result.equilibria:
-        tag = " (of interest)" if e.of_interest else ""
-        state = "stable" if e.stable else f"unstable ({e.unstable} roots Re > 0)"
-        lam = _c(complex(e.rightmost[0])) if e.rightmost.size else "none found"
-        lines.append(f"  x = [{', '.join(f'{v:.6g}' for v in e.x)}]{tag}: norm {e.norm:.6g}, "
-                     f"{state}, rightmost root {lam}")
+        lines.append(f"real root through 0 at {p} = {c.value:.12g} ({c.direction})"
+                     f"{_multiplicity(c.multiplicity)}")
+    others = [e for e in result.equilibria if not e.of_interest]
+    summ = result.search_summary()
+    lines.append(f"equilibria at {p} = {result.target:g} in the box: {summ['found']} found "
+                 f"({summ['others']} other than the one of interest) from {summ['starts']} "
+                 f"Newton starts; distance from the equilibrium of interest in the study's norm "
+                 f"({result.norm_space}):")
+    for e in others[:LISTED]:
+        lines.append(_equilibrium_line(result, e))
+    if len(others) > LISTED:
+        lines.append(f"  ... {len(others) - LISTED} more, the farthest at distance "
+                     f"{others[-1].distance:.6g} (all in --json and the run file)")
     r = result.R_hat_EQ
-    lines.append("upper bound from the other equilibria: " +
-                 ("none (no other equilibrium in the box)" if r is None else f"R_hat_EQ = {r:.6g}"))
+    if r is None:
+        lines.append("upper bound from the other equilibria: none (no other equilibrium in "
+                     "the box)")
+    else:
+        near = result.nearest()
+        ns = summ["nearest_starts"]
+        how = ", ".join(f"{v} {k}" for k, v in ns.items() if v) or "none"
+        lines.append(f"upper bound from the other equilibria: R_hat_EQ = {r:.6g} "
+                     f"({len(near)} equilibri{'um' if len(near) == 1 else 'a'} at that "
+                     f"distance, reached by starts: {how})")
+    if summ["unseen_share"] is not None:
+        lines.append(f"search coverage: about {100 * summ['unseen_share']:.0f}% of further box "
+                     f"starts would find an equilibrium not listed (Good-Turing estimate)")
     if result.orbits is not None:
         lines += render_orbits(result)
     for note in result.notes:
@@ -59,17 +110,34 @@ def render(result: BifurcationResult) -> str:
     return "\n".join(lines)
 
 
+def _emergence_text(em: dict) -> str:
+    if em.get("hopf_multiplicity", 1) > 1:
+        return ("emergence check: not applicable at a multiple Hopf point "
+                "(the other pair also gives multipliers at 1)")
+    if em.get("consistent") is None:
+        return "emergence check: not decided (no orbit or no stability information)"
+    if em["consistent"]:
+        return "emergence check: passed"
+    return (f"emergence check: FAILED (the first orbit has {em['orbit_unstable']} unstable "
+            f"multipliers, {em['expected']} expected for a {em['criticality']} branch)")
+
+
 def render_orbits(result: BifurcationResult) -> list[str]:
     """The periodic-orbit part of the report (part 2)."""
     orb = result.orbits
     p = result.parameter
     lines = ["periodic orbits (a branch from every Hopf point):"]
-    for br in orb.branches:
+    emergence = list(orb.emergence) + [{}] * (len(orb.branches) - len(orb.emergence))
+    for br, em in zip(orb.branches, emergence):
         lines.append(f"  branch {br.index} from {p} = {br.hopf_value:.8g} ({br.hopf_direction}): "
                      f"{br.criticality}, {len(br.points) - 1} orbits; {br.end}")
+        if em:
+            lines.append(f"    {_emergence_text(em)}")
         for sp in br.specials:
             lines.append(f"    {sp.kind.replace('_', ' ')} near {p} = {sp.parameter:.6g} "
                          f"(T = {sp.period:.6g})")
+        for f in br.failures:
+            lines.append(f"    failure: {f.describe(p)}")
     if orb.at_target:
         lines.append(f"orbits at {p} = {orb.target:g} (norm: {orb.norm_space}):")
         for o in orb.at_target:
@@ -90,8 +158,11 @@ def render_orbits(result: BifurcationResult) -> list[str]:
                      f"{1e3 * tm['seconds_per_newton_step']:.2g} ms per Newton step, "
                      f"{1e3 * tm['seconds_per_continuation_step']:.3g} ms per continuation "
                      f"step, {orb.seconds:.1f} s in all)")
+    branch_failures = {f.describe(p) + f" (branch {br.index})"
+                       for br in orb.branches for f in br.failures}
     for fail in orb.failures:
-        lines.append(f"  failure: {fail}")
+        if fail not in branch_failures:
+            lines.append(f"  failure: {fail}")
     return lines
 
 

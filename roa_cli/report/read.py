@@ -283,7 +283,7 @@ def _along_ray(idx, ray: int, pss: int, count: int) -> list[int]:
 class OtherEquilibrium:
     x: np.ndarray
     distance: float
-    stable: bool
+    stable: Optional[bool]
 
 
 @dataclass
@@ -296,6 +296,11 @@ class Equilibria:
     others: list[OtherEquilibrium]
     x_interest: np.ndarray
     stable_interest: Optional[bool]
+    #: equilibria found (the one of interest included), Newton starts, and the Good-Turing
+    #: share of further box starts that would find one not listed (None: not stored)
+    found: Optional[int] = None
+    starts: Optional[int] = None
+    unseen_share: Optional[float] = None
 
 
 def read_equilibria(f: h5py.File) -> Optional[Equilibria]:
@@ -306,14 +311,18 @@ def read_equilibria(f: h5py.File) -> Optional[Equilibria]:
     oi = e["of_interest"][...].astype(bool)
     x = e["x"][...]
     dist = e["distance"][...]
-    stable = e["stable"][...].astype(bool)
-    others = [OtherEquilibrium(x[i], float(dist[i]), bool(stable[i]))
-              for i in np.flatnonzero(~oi)]
+    code = e["stable"][...].astype(int)          # 1 stable, 0 unstable, 2 roots not computed
+    stable = [None if c == 2 else bool(c) for c in code]
+    others = [OtherEquilibrium(x[i], float(dist[i]), stable[i]) for i in np.flatnonzero(~oi)]
     others.sort(key=lambda o: o.distance)
+    found = e.attrs.get("found")
     return Equilibria(_text(g.attrs.get("parameter", "")), float(g.attrs.get("target", math.nan)),
                       _num(g.attrs.get("R_hat_EQ")), others,
                       np.asarray(g.attrs.get("x_interest", x[oi][0] if oi.any() else [])),
-                      bool(stable[oi][0]) if oi.any() else None)
+                      stable[int(np.flatnonzero(oi)[0])] if oi.any() else None,
+                      found=None if found is None else int(found),
+                      starts=None if e.attrs.get("starts") is None else int(e.attrs["starts"]),
+                      unseen_share=_num(e.attrs.get("unseen_share")))
 
 
 @dataclass

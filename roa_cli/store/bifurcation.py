@@ -103,6 +103,8 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     for i, x in enumerate(hp):
         vec[i, :, 0], vec[i, :, 1] = x.vector.real, x.vector.imag
     _ds(h, "vector", vec, "null vector v of Delta(i omega; p), (points, states, [re, im])", "1")
+    _ds(h, "multiplicity", np.array([x.multiplicity for x in hp], dtype=np.int32),
+        "pairs of roots crossing at this point (2: a double Hopf point)", "1")
     h.create_dataset("method", data=[x.method for x in hp], shape=(len(hp),), dtype=TEXT)
     h["method"].attrs["description"] = "newton, or bisection where Newton failed"
     h["method"].attrs["unit"] = ""
@@ -118,9 +120,21 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
 
     e = g.create_group("equilibria")
     e.attrs["description"] = (f"every equilibrium found in the box at {p} = {result.target:g} "
-                              f"by multi-start Newton ({result.starts} starts)")
+                              f"by multi-start Newton ({result.starts} starts), sorted by "
+                              f"distance from the equilibrium of interest")
     e.attrs["box_lower"] = result.box[0]
     e.attrs["box_upper"] = result.box[1]
+    summ = result.search_summary()
+    e.attrs["starts"] = int(summ["starts"])
+    e.attrs["found"] = int(summ["found"])
+    e.attrs["unseen_share"] = math.nan if summ["unseen_share"] is None else \
+        float(summ["unseen_share"])
+    e.attrs["unseen_share_description"] = (
+        "Good-Turing estimate of the share of further Sobol starts in the box that would find "
+        "an equilibrium not listed (equilibria reached by exactly one Sobol start / Sobol "
+        "starts)")
+    e.attrs["nearest_count"] = int(summ["nearest_count"])
+    e.attrs["designs"] = ", ".join(f"{k} {v}" for k, v in summ["designs"].items())
     eq = result.equilibria
     _ds(e, "x", np.array([r.x for r in eq], dtype=float).reshape(len(eq), n),
         "equilibria, (equilibria, states); the first is the equilibrium of interest",
@@ -131,10 +145,13 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(e, "distance", np.array([r.distance for r in eq], dtype=float),
         "norm of x - x_interest (an upper bound on R_X for every other equilibrium)",
         "state units")
-    _ds(e, "stable", np.array([r.stable for r in eq], dtype=np.uint8),
-        "1 if every characteristic root has negative real part", "1")
-    _ds(e, "unstable", np.array([r.unstable for r in eq], dtype=np.int32),
-        "number of roots with positive real part", "1")
+    _ds(e, "stable", np.array([2 if r.stable is None else r.stable for r in eq],
+                              dtype=np.uint8),
+        "1 if every characteristic root has negative real part, 0 if not, 2 if the roots "
+        "were not computed", "1")
+    _ds(e, "unstable", np.array([-1 if r.unstable is None else r.unstable for r in eq],
+                                dtype=np.int32),
+        "number of roots with positive real part (-1: roots not computed)", "1")
     _ds(e, "of_interest", np.array([r.of_interest for r in eq], dtype=np.uint8),
         "1 for the equilibrium of interest", "1")
     _ds(e, "starts", np.array([r.starts for r in eq], dtype=np.int32),
@@ -167,7 +184,8 @@ def read_bifurcation(f: h5py.File) -> dict:
         "target": float(g.attrs["target"]),
         "hopf": [{"value": float(v), "omega": float(w), "direction": inv[int(d)]}
                  for v, w, d in zip(h["value"][()], h["omega"][()], h["direction"][()])],
-        "equilibria": [{"x": x.tolist(), "norm": float(nm), "stable": bool(s),
+        "equilibria": [{"x": x.tolist(), "norm": float(nm),
+                        "stable": None if int(s) == 2 else bool(s),
                         "rightmost": _roots_list(r), "of_interest": bool(oi)}
                        for x, nm, s, r, oi in zip(e["x"][()], e["norm"][()], e["stable"][()],
                                                   e["rightmost"][()], e["of_interest"][()])],

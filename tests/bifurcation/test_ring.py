@@ -1,0 +1,99 @@
+"""A ring of N delayed swing machines (tests/systems.py): the equilibrium search against an
+independent multi-start solver, and the double Hopf points against their closed form."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import root
+
+from roa_cli.bifurcation.analysis import analyse
+from roa_cli.bifurcation.equilibria import search_equilibria
+from roa_cli.study.load import load_study_text
+from roa_cli.system import compile_system
+from tests.systems import ring_hopf_points, ring_jacobian, ring_residual, swing_ring
+
+K = 0.2
+
+
+def independent_equilibria(N: int, half: float = 7.0) -> list[np.ndarray]:
+    """Angle equilibria (v = 0) by scipy.optimize.root (MINPACK hybrj) on the equations
+    written out in tests/systems.py: from every machine's angle alone on a grid over the box,
+    and from 200 random points."""
+    rng = np.random.default_rng(1)
+    starts = []
+    for i in range(N):
+        for s in np.linspace(-half, half, 29):
+            e = np.zeros(N)
+            e[i] = s
+            starts.append(e)
+    starts += list(rng.uniform(-3.0, 3.0, (200, N)))
+    sols: list[np.ndarray] = []
+    for x0 in starts:
+        r = root(ring_residual, x0, args=(K,), jac=lambda x, k: ring_jacobian(x, k),
+                 method="hybr", tol=1e-13)
+        if r.success and np.max(np.abs(r.x)) <= half and \
+                np.linalg.norm(ring_residual(r.x, K)) < 1e-10:
+            if not any(np.max(np.abs(r.x - s)) < 1e-6 for s in sols):
+                sols.append(r.x)
+    return sols
+
+
+@pytest.fixture(scope="module", params=[4, 8])
+def ring(request):
+    """(N, the bifurcation result on tau in [0, 2.2], no orbits)."""
+    N = request.param
+    study = load_study_text(swing_ring(N, K=K, tau=2.2, range_=(0.0, 2.2)))
+    return N, analyse(study, orbits=False)
+
+
+def test_the_nearest_equilibrium_is_the_independent_solvers(ring):
+    N, result = ring
+    got = result.equilibria
+    assert got[0].of_interest and np.linalg.norm(got[0].x) == 0.0
+    assert all(np.all(e.x[N:] == 0.0) for e in got)
+    # quotient norm with history [v0..]: an equilibrium (v = 0) is at distance ||d||_2
+    assert all(e.distance == pytest.approx(np.linalg.norm(e.x[:N]), rel=1e-12) for e in got)
+    d_roa = result.R_hat_EQ
+    ind = independent_equilibria(N)
+    dist = sorted(np.linalg.norm(s) for s in ind if np.linalg.norm(s) > 1e-9)
+    assert d_roa == pytest.approx(dist[0], rel=1e-10)
+    assert d_roa == pytest.approx(2.435635217583 if N == 4 else 2.433378823246, rel=1e-10)
+    # the nearest equilibria: one machine slips (N symmetric copies), the same points
+    near_roa = [e.x[:N] for e in result.nearest()]
+    near_ind = [s for s in ind if 1e-9 < np.linalg.norm(s) <= dist[0] * (1 + 1e-9)]
+    assert len(near_roa) == len(near_ind) == N
+    for s in near_ind:
+        assert min(np.max(np.abs(s - x)) for x in near_roa) < 1e-9
+    # every equilibrium the independent solver found up to 1.35 R_hat_EQ is in roa's list
+    # (two neighbours slipping, 3.24 / 3.25); farther ones are not all found by either
+    for s in ind:
+        if np.linalg.norm(s) < 1.35 * d_roa:
+            assert min(np.max(np.abs(s - e.x[:N])) for e in got) < 1e-8
+    summ = result.search_summary()
+    assert summ["found"] == len(got) and summ["nearest_count"] == N
+    assert summ["starts"] == sum(summ["designs"].values())
+    assert summ["nearest_starts"]["rays"] > 0
+
+
+def test_box_starts_alone_miss_the_nearest_saddle_of_eight_machines():
+    """Why the rays: 1024 Sobol starts in the 16-dimensional box end far from x_e."""
+    study = load_study_text(swing_ring(8, K=K))
+    system = compile_system(study.system)
+    plain = search_equilibria(system, study.bifurcation.box, ray_log2=-1, deflation=False)
+    d = sorted(np.linalg.norm(e.x) for e in plain.equilibria)
+    assert d[1] > 5.0                     # the nearest found: 6.04, not 2.4334
+    assert plain.unseen > 0.3             # and the search says it is far from complete
+
+
+def test_double_hopf_points_are_reported_with_their_multiplicity(ring):
+    N, result = ring
+    exact = ring_hopf_points(N, K, 2.2)
+    assert [h.multiplicity for h in result.hopf] == [m for _, _, m in exact]
+    assert np.allclose([h.value for h in result.hopf], [t for t, _, _ in exact], atol=1e-9)
+    assert np.allclose([h.omega for h in result.hopf], [w for _, w, _ in exact], atol=1e-9)
+    # the unstable count steps by 2 per pair at each crossing, and no step was forced
+    iv = result.stability_intervals()
+    steps = np.cumsum([0] + [2 * m for _, _, m in exact])
+    assert [i["unstable"] for i in iv] == list(steps)
+    assert result.branch.ended_early is None
