@@ -145,12 +145,29 @@ def newton(system, x0: np.ndarray, *, maxit: int = MAXIT, deflate: np.ndarray | 
     return x, done, res
 
 
+def named_point(states, x) -> str:
+    """A point as ``name = value`` pairs in the study's state names; with more than 4 states
+    the zero components are summarised."""
+    x = [float(v) for v in x]
+    pairs = [(s, v) for s, v in zip(states, x)]
+    if len(pairs) > 4:
+        nz = [(s, v) for s, v in pairs if v != 0.0]
+        text = ", ".join(f"{s} = {v:.6g}" for s, v in nz)
+        if len(nz) == len(pairs):
+            return text
+        return (text + ", others 0") if nz else "every state 0"
+    return ", ".join(f"{s} = {v:.6g}" for s, v in pairs)
+
+
 def refine_equilibrium(system, x0: np.ndarray) -> np.ndarray:
     """Newton from one start x0 (n,); raises :class:`EquilibriumError` if it fails."""
     x, ok, res = newton(system, np.asarray(x0, dtype=float).reshape(1, -1))
     if not ok[0]:
-        raise EquilibriumError(f"no equilibrium found near {np.asarray(x0).tolist()} "
-                               f"(Newton ended at residual {res[0]:.3g})")
+        F = np.abs(system.equilibrium_residual(x[:1])[0])
+        worst = system.states[int(np.argmax(np.where(np.isfinite(F), F, np.inf)))]
+        raise EquilibriumError(f"no equilibrium found near ({named_point(system.states, x0)}): "
+                               f"Newton ended at residual {res[0]:.3g}, largest in the "
+                               f"equation of {worst}")
     return x[0]
 
 

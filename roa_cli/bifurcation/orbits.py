@@ -570,7 +570,7 @@ class OrbitAnalysis:
             if progress is not None:
                 progress((k + 1) / max(1, len(hopf)))
         curves = [self.curve(br) for br in branches]
-        emergence = [self.emergence(br, unstable_beyond, h.multiplicity)
+        emergence = [self.emergence(br, unstable_beyond, getattr(h, "multiplicity", 1))
                      for br, h in zip(branches, hopf)]
         failures = [f.describe(self.parameter) + f" (branch {br.index})"
                     for br in branches for f in br.failures]

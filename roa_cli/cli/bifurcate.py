@@ -9,6 +9,7 @@ import math
 import click
 
 from roa_cli.bifurcation.analysis import BifurcationResult, analyse, to_json
+from roa_cli.bifurcation.equilibria import named_point
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import json_option, output_option, study_argument, verbose_option
 from roa_cli.store.bifurcation import write_bifurcation
@@ -27,20 +28,6 @@ LISTED = 10
 _TIMES = {2: "double", 3: "triple"}
 
 
-def named(states, x) -> str:
-    """A point as ``name = value`` pairs in the study's state names; with more than 4 states
-    the zero components are summarised."""
-    x = [float(v) for v in x]
-    pairs = [(s, v) for s, v in zip(states, x)]
-    if len(pairs) > 4:
-        nz = [(s, v) for s, v in pairs if v != 0.0]
-        text = ", ".join(f"{s} = {v:.6g}" for s, v in nz)
-        if len(nz) == len(pairs):
-            return text
-        return (text + ", others 0") if nz else "every state 0"
-    return ", ".join(f"{s} = {v:.6g}" for s, v in pairs)
-
-
 def _multiplicity(m: int) -> str:
     return "" if m <= 1 else f"  [{_TIMES.get(m, f'{m}-fold')}: {m} pairs of roots]"
 
@@ -52,7 +39,7 @@ def _equilibrium_line(result: BifurcationResult, e) -> str:
         state = "stable" if e.stable else f"unstable ({e.unstable} roots Re > 0)"
         lam = _c(complex(e.rightmost[0])) if e.rightmost.size else "none found"
         state += f", rightmost root {lam}"
-    return (f"  {named(result.states, e.x)}: distance {e.distance:.6g}, norm {e.norm:.6g}, "
+    return (f"  {named_point(result.states, e.x)}: distance {e.distance:.6g}, norm {e.norm:.6g}, "
             f"{state}")
 
 
@@ -63,7 +50,7 @@ def render(result: BifurcationResult) -> str:
     states = result.states
     lines = [f"bifurcation parameter {p} on [{lo:g}, {hi:g}], continued from {p} = "
              f"{result.start:g} ({len(result.branch.points)} points)"]
-    lines.append(f"stability of the equilibrium of interest ({named(states, result.x_interest)}):")
+    lines.append(f"stability of the equilibrium of interest ({named_point(states, result.x_interest)}):")
     for iv in result.stability_intervals():
         what = "stable" if iv["unstable"] == 0 else f"unstable ({iv['unstable']} roots Re > 0)"
         lines.append(f"  {p} in [{iv['from']:.10g}, {iv['to']:.10g}]: {what}")

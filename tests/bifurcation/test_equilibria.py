@@ -35,7 +35,8 @@ def test_swing_equilibria_in_the_contract_box(swing):
     assert all(e.residual < 1e-12 for e in found)
     # every equilibrium is reached from many starts; the counts add up to at most the design
     assert all(e.starts >= 10 for e in found)
-    assert sum(e.starts for e in found) <= 1024 + 1
+    assert sum(e.designs["sobol"] for e in found) <= 1024 + 1
+    assert all(e.starts == sum(e.designs.values()) for e in found)
     # sorted by norm, the origin first
     assert np.all(np.diff([np.linalg.norm(e.x) for e in found]) >= 0)
     assert np.linalg.norm(found[0].x) == 0.0

@@ -144,6 +144,7 @@ def test_bautin_branch_turns_at_the_fold(bautin):
     (br,) = bautin.branches
     assert br.criticality == "subcritical" and br.emerges == -1
     assert bautin.emergence[0] == {"criticality": "subcritical", "side": -1,
+                                   "hopf_multiplicity": 1,
                                    "orbit_unstable": 1, "equilibrium_unstable": 0,
                                    "expected": 1, "consistent": True}
     folds = [s for s in br.specials if s.kind == "fold"]
