@@ -26,7 +26,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from roa_cli.bifurcation.branch import Branch, Crossing, ParameterFamily
-from roa_cli.bifurcation.equilibria import EquilibriumError
 from roa_cli.bifurcation.roots import refine_root
 from roa_cli.errors import RoaError
 
@@ -119,7 +118,7 @@ def newton_hopf(family: ParameterFamily, p0: float, omega0: float,
             D = family.char_matrix(1j * om, p)
             Dl = family.linear_at(p).char_matrix_dlam(1j * om)
             Dp = family.dchar_dp(1j * om, p)
-        except EquilibriumError:
+        except RoaError:   # no equilibrium at p, or p outside the system's domain
             return p, om, v, math.inf, False
         r1 = D @ v
         r2 = c.conj() @ v - 1.0
@@ -146,7 +145,7 @@ def newton_hopf(family: ParameterFamily, p0: float, omega0: float,
     try:
         vn = v / np.linalg.norm(v)
         res = float(np.linalg.norm(family.char_matrix(1j * om, p) @ vn))
-    except EquilibriumError:
+    except RoaError:   # no equilibrium at p, or p outside the system's domain
         return p, om, v, math.inf, False
     return p, om, vn, res, ok
 
@@ -165,7 +164,7 @@ def newton_real(family: ParameterFamily, p0: float, v0: np.ndarray | None = None
         try:
             D = family.char_matrix(0.0, p).real
             Dp = family.dchar_dp(0.0, p).real
-        except EquilibriumError:
+        except RoaError:   # no equilibrium at p, or p outside the system's domain
             return p, v, math.inf, False
         G = np.concatenate([D @ v, [c @ v - 1.0]])
         J = np.zeros((n + 1, n + 1))
@@ -184,7 +183,7 @@ def newton_real(family: ParameterFamily, p0: float, v0: np.ndarray | None = None
     try:
         vn = v / np.linalg.norm(v)
         res = float(np.linalg.norm(family.char_matrix(0.0, p).real @ vn))
-    except EquilibriumError:
+    except RoaError:   # no equilibrium at p, or p outside the system's domain
         return p, v, math.inf, False
     return p, vn, res, ok
 

@@ -97,3 +97,28 @@ def test_double_hopf_points_are_reported_with_their_multiplicity(ring):
     steps = np.cumsum([0] + [2 * m for _, _, m in exact])
     assert [i["unstable"] for i in iv] == list(steps)
     assert result.branch.ended_early is None
+
+
+def test_ring_of_inhibitory_neurons_crossing_at_zero_delay():
+    """u_i' = -u_i - 2 tanh(u_{i-1}(t - tau)), 6 neurons: at tau = 0 the modes k = 2, 4 sit on
+    the axis (lambda = -1 - 2 exp(2 pi i k / 6) = -+ i sqrt 3), and Hopf points follow at
+    omega tau = pi j / 3, omega = sqrt 3. Equilibria: 0 and the two alternating ones
+    +-(a, -a, ...), a = 2 tanh a; the Hopf Newton at tau ~ 0 must not step to tau < 0."""
+    N = 6
+    rhs = {f"u{i}": f"-u{i} - b*tanh(u{(i - 1) % N}(t - tau))" for i in range(N)}
+    box = ", ".join(f"u{i}: [-3, 3]" for i in range(N))
+    text = "\n".join([
+        "format: roa/1", "name: ring of inhibitory neurons", "system:",
+        f"  states: [{', '.join(rhs)}]", "  parameters: {b: 2.0, tau: 1.0}", "  rhs:",
+        *[f"    {k}: {v}" for k, v in rhs.items()],
+        "norm:", "  space: pc", "bifurcation:", "  parameter: tau", "  range: [0, 1.3]",
+        "  target: 1", f"  equilibria: {{box: {{{box}}}}}"]) + "\n"
+    result = analyse(load_study_text(text), orbits=False)
+    om = np.sqrt(3.0)
+    assert np.allclose([h.omega for h in result.hopf], om, atol=1e-10)
+    assert np.allclose([h.value for h in result.hopf], [0.0, np.pi / (3 * om),
+                                                        2 * np.pi / (3 * om)], atol=1e-9)
+    assert [i["unstable"] for i in result.stability_intervals()] == [1, 3, 5, 7]
+    a = root(lambda x: x - 2 * np.tanh(x), 2.0).x[0]
+    assert len(result.equilibria) == 3 and result.search_summary()["unseen_share"] == 0.0
+    assert result.R_hat_EQ == pytest.approx(a * np.sqrt(N), rel=1e-12)
