@@ -4,11 +4,15 @@ Every equilibrium other than the one of interest is an invariant set away from i
 prop:invSet_notInDOA its norm as a constant function bounds R_X from above (sec:BifApproach).
 
 The search is a multi-start Newton iteration with the symbolic Jacobian
-J = A0 + sum_k A_k (:meth:`roa_cli.system.System.jac` at x(t) = x(t - tau_k) = x) from a
-deterministic start design: the first 2^m points of the unscrambled Sobol sequence in the box
-(m = :data:`SOBOL_LOG2` by default, 1024 points, plus the box centre and any given starts).
-Converged points inside the box are merged when they agree to :data:`SAME_TOL` (relative,
-max-norm); each equilibrium reports how many starts converged to it.
+J = A0 + sum_k A_k (:meth:`roa_cli.system.System.jac` at x(t) = x(t - tau_k) = x) from
+deterministic start designs (:func:`search_equilibria`): the first 2^m points of the
+unscrambled Sobol sequence in the box (m = :data:`SOBOL_LOG2`, plus the box centre); starts on
+rays from the equilibrium of interest (:func:`ray_starts`), which reach the nearest other
+equilibria that box starts miss in tens of dimensions; deflated Newton from the innermost ray
+points, with every equilibrium found so far deflated (Farrell, Birkisson and Funke 2015); and
+any given starts. Converged points inside the box are merged when they agree to
+:data:`SAME_TOL` (relative, max-norm); each equilibrium reports how many starts of each design
+converged to it, and the search a Good-Turing estimate of how much it missed.
 
 Shapes: a batch of points is (B, n); one point is (n,).
 """
