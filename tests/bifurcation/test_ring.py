@@ -122,3 +122,31 @@ def test_ring_of_inhibitory_neurons_crossing_at_zero_delay():
     a = root(lambda x: x - 2 * np.tanh(x), 2.0).x[0]
     assert len(result.equilibria) == 3 and result.search_summary()["unseen_share"] == 0.0
     assert result.R_hat_EQ == pytest.approx(a * np.sqrt(N), rel=1e-12)
+
+
+@pytest.mark.reproduce
+def test_sixteen_machines_nearest_equilibrium_and_hopf_points():
+    """32 states: R_hat_EQ = 2.4333765662 (16 copies) as the independent solver, and the 18
+    Hopf points on tau in [0, 5] with their multiplicities."""
+    N = 16
+    study = load_study_text(swing_ring(N, K=K, tau=3.0, range_=(0.0, 5.0)))
+    result = analyse(study, orbits=False)
+    ind = independent_equilibria(N)
+    dist = sorted(np.linalg.norm(s) for s in ind if np.linalg.norm(s) > 1e-9)
+    assert result.R_hat_EQ == pytest.approx(dist[0], rel=1e-10)
+    assert len(result.nearest()) == N
+    exact = ring_hopf_points(N, K, 5.0)
+    assert [h.multiplicity for h in result.hopf] == [m for _, _, m in exact]
+    assert np.allclose([h.value for h in result.hopf], [t for t, _, _ in exact], atol=1e-9)
+
+
+@pytest.mark.reproduce
+def test_four_machines_orbit_branches_and_the_check_at_the_double_hopf_point():
+    """Orbits from the 3 Hopf points on tau in [0, 2.2]; the emergence check holds at the
+    simple ones and does not apply at the double one (tau = 1.674)."""
+    study = load_study_text(swing_ring(4, K=K, tau=2.2, range_=(0.0, 2.2)))
+    result = analyse(study)
+    em = result.orbits.emergence
+    assert [e["hopf_multiplicity"] for e in em] == [1, 2, 1]
+    assert [e["consistent"] for e in em] == [True, None, True]
+    assert result.orbits.R_hat_LC is not None
