@@ -50,7 +50,8 @@ def render(result: BifurcationResult) -> str:
     states = result.states
     lines = [f"bifurcation parameter {p} on [{lo:g}, {hi:g}], continued from {p} = "
              f"{result.start:g} ({len(result.branch.points)} points)"]
-    lines.append(f"stability of the equilibrium of interest ({named_point(states, result.x_interest)}):")
+    lines.append("stability of the equilibrium of interest "
+                 f"({named_point(states, result.x_interest)}):")
     for iv in result.stability_intervals():
         what = "stable" if iv["unstable"] == 0 else f"unstable ({iv['unstable']} roots Re > 0)"
         lines.append(f"  {p} in [{iv['from']:.10g}, {iv['to']:.10g}]: {what}")
@@ -87,9 +88,13 @@ def render(result: BifurcationResult) -> str:
         lines.append(f"upper bound from the other equilibria: R_hat_EQ = {r:.6g} "
                      f"({len(near)} equilibri{'um' if len(near) == 1 else 'a'} at that "
                      f"distance, reached by starts: {how})")
-    if summ["unseen_share"] is not None:
-        lines.append(f"search coverage: about {100 * summ['unseen_share']:.0f}% of further box "
-                     f"starts would find an equilibrium not listed (Good-Turing estimate)")
+    u = summ["unseen_share"]
+    if u == 0.0:
+        lines.append("search coverage: every equilibrium the box starts reached was reached "
+                     "by at least two of them (Good-Turing estimate of the unseen share: 0)")
+    elif u is not None:
+        lines.append(f"search coverage: about {100 * u:.2g}% of further box starts would find "
+                     f"an equilibrium not listed (Good-Turing estimate)")
     if result.orbits is not None:
         lines += render_orbits(result)
     for note in result.notes:
