@@ -206,6 +206,8 @@ def ray_starts(lo: np.ndarray, hi: np.ndarray, x_ref: np.ndarray, log2: int = RA
     sob = 2.0 * qmc.Sobol(d=n, scramble=False).random_base2(log2) - 1.0
     dirs = np.vstack([axes, sob[np.linalg.norm(sob, axis=1) > 1e-12]])
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    _, first = np.unique(np.round(dirs, 12), axis=0, return_index=True)
+    dirs = dirs[np.sort(first)]                      # in 1 or 2 dimensions many coincide
     step = dirs * half                                       # x units per unit of s
     with np.errstate(divide="ignore", invalid="ignore"):
         to_hi = np.where(step > 0, (hi - x_ref) / step, np.inf)

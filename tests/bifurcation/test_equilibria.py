@@ -102,3 +102,28 @@ def test_equilibria_depending_on_a_parameter(make_study):
     for p in (8.0, 27.0, 0.125):
         x = refine_equilibrium(system.with_values(p=p), [1.0])
         assert abs(x[0] - p ** (1 / 3)) < 1e-12
+
+
+def test_ray_starts_lie_on_rays_from_the_reference_inside_the_box():
+    from roa_cli.bifurcation.equilibria import ray_starts
+
+    lo, hi, x_ref = np.array([-7.0, -1.0, 0.0]), np.array([7.0, 1.0, 4.0]), np.array([1.0, 0, 1])
+    pts, D = ray_starts(lo, hi, x_ref, log2=3, radii=4)
+    assert pts.shape == (4 * D, 3) and D == 6 + 8 - 1    # axes + Sobol (one Sobol point is x_ref)
+    assert np.all(pts >= lo - 1e-12) and np.all(pts <= hi + 1e-12)
+    rays = pts.reshape(4, D, 3) - x_ref
+    for j in range(4):                                   # radius j+1 of 4 along every ray
+        assert np.allclose(rays[j], (j + 1) / 4 * rays[3])
+    outer = pts.reshape(4, D, 3)[3]                      # the last point is on the boundary
+    assert np.any(np.isclose(outer, lo) | np.isclose(outer, hi), axis=1).all()
+
+
+def test_deflated_newton_does_not_return_to_a_deflated_root(swing):
+    system = compile_system(swing.system)
+    start = np.array([[0.3, 0.0], [-0.3, 0.0]])
+    x, ok, _ = newton(system, start)
+    assert ok.all() and np.allclose(x, 0.0, atol=1e-12)          # plain Newton: back to 0
+    x, ok, res = newton(system, start, deflate=np.zeros((1, 2)), scale=np.array([7.0, 1.0]))
+    assert ok.all() and np.all(res < 1e-12)
+    assert np.all(np.abs(x[:, 0]) > 1.0)                         # another equilibrium
+    assert np.allclose(np.sin(x[:, 0] + math.asin(0.5)), 0.5, atol=1e-12)
