@@ -159,12 +159,19 @@ def _orbit_rows(orb: read.Orbits) -> list[Bound]:
 
 
 def _equilibrium_rows(eq: read.Equilibria) -> list[Bound]:
+    search = ""
+    if eq.found is not None:
+        search = f"; {eq.found} equilibria found from {eq.starts} Newton starts"
+        if eq.unseen_share is not None and eq.unseen_share > 0.05:
+            search += (f", an estimated {eq.unseen_share:.0%} of further starts would find "
+                       f"one not listed: a closer one may be missing")
     if not eq.others:
         return [Bound("equilibria", "other equilibria", None, False,
-                      "no other equilibrium in the search box")]
+                      "no other equilibrium in the search box" + search)]
     o = eq.others[0]
+    kind = {True: "stable", False: "unstable", None: "stability not computed"}[o.stable]
     return [Bound("equilibria", "nearest other equilibrium", o.distance, True,
-                  f"Newton; {'stable' if o.stable else 'unstable'} equilibrium",
+                  f"Newton; {kind} equilibrium{search}",
                   {"x": [float(v) for v in o.x], eq.parameter: eq.target})]
 
 

@@ -347,3 +347,21 @@ def test_sweep_follows_an_equilibrium_given_as_an_expression(roa, tmp_path):
         assert point["status"] == "bounded", point
         assert math.log(P) <= point["R_hat"] <= math.log(P) + 1.1e-3
         assert point["reason"] is None
+
+
+def test_ring_of_swing_machines_scan_with_too_short_t_end_warns(roa, tmp_path):
+    # a ring of 4 delayed swing machines (tests/systems.py) at tau = 5: the slowest
+    # characteristic root at the synchronous state is -0.0031 + 0.873i, so t_end = 100 cannot
+    # decide the trajectories (they need some 2400 time units); at tau = 20 the synchronous
+    # state is unstable, and the scan says R_X = 0
+    from tests.systems import swing_ring
+
+    study = _write(tmp_path, "ring.yaml", swing_ring(4, tau=5.0, t_end=100.0))
+    out = roa("scan", study, "-o", tmp_path / "r.h5", "--quiet", "--rays", "2", "--json")
+    assert out.exit_code == 0, out.stderr
+    assert any("may be too short" in w and "-0.003125" in w for w in out.json["warnings"])
+    assert any("undecided" in w for w in out.json["warnings"])
+    unstable = _write(tmp_path, "ring20.yaml", swing_ring(4, tau=20.0, t_end=20.0))
+    out = roa("scan", unstable, "-o", tmp_path / "r20.h5", "--quiet", "--rays", "2", "--json")
+    assert out.exit_code == 0 and out.json["R_hat"] == 0.0
+    assert out.json["x_e"]["stability"]["unstable_roots"] == 4
