@@ -173,6 +173,8 @@ def analyse(study, *, progress: Optional[Callable[[float], None]] = None,
     near = min(branch.points, key=lambda pt: abs(pt.p - spec.target))
     target_system = family.system_at(spec.target)
     x_interest = refine_equilibrium(target_system, near.x)
+    x_interest = np.where(np.abs(x_interest) < 1e-15 * (1.0 + np.max(np.abs(x_interest))),
+                          0.0, x_interest)       # Newton's rounding residue, e.g. v = 5e-35
     norm = study.norm
     tau_max = target_system.tau_max
 

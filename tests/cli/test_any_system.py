@@ -365,3 +365,47 @@ def test_ring_of_swing_machines_scan_with_too_short_t_end_warns(roa, tmp_path):
     out = roa("scan", unstable, "-o", tmp_path / "r20.h5", "--quiet", "--rays", "2", "--json")
     assert out.exit_code == 0 and out.json["R_hat"] == 0.0
     assert out.json["x_e"]["stability"]["unstable_roots"] == 4
+
+
+CHATTER = """\
+format: roa/1
+name: regenerative turning
+system:
+  states: [x, v]
+  parameters: {zeta: 0.1, w: 0.2, tau: 2}
+  rhs:
+    x: v
+    v: -2*zeta*v - x + w*(1 + x(t - tau) - x)**0.75
+  equilibrium: [w, 0]
+norm: {space: quotient}
+families:
+  - name: constant
+    params: [p1, p2]
+    phi: {x: p1, v: p2}
+scan: {scheme: star, rays: 4, radius: [0, 3], step: 0.25}
+solver: {t_end: 80, escaped_above: 1.0}
+bifurcation:
+  parameter: w
+  range: [0, 0.3]
+  target: 0.2
+  equilibria: {box: {x: [-3, 3], v: [-1, 1]}}
+"""
+
+
+def test_turning_with_a_negative_chip_names_the_state_and_prints_clean_x_e(roa, tmp_path):
+    # regenerative turning (Kalmar-Nagy, Stepan, Moon 2001), force w h^(3/4) with the chip
+    # thickness h = 1 + x(t - tau) - x: where h < 0 the power is NaN (the tool leaves the cut)
+    study = _write(tmp_path, "c.yaml", CHATTER)
+    run = tmp_path / "c.h5"
+    out = roa("scan", study, "-o", run, "--quiet", "--json")
+    assert out.exit_code == 0, out.stderr
+    fam = out.json["families"]["constant"]
+    assert "failed" not in fam["verdicts"] and fam["verdicts"]["diverged"] > 0
+    import h5py
+
+    with h5py.File(run) as f:
+        reasons = [r.decode() for r in f["scan/constant/traj/reason"][...]]
+    assert any(r.split(" ")[0] in ("x", "v") and "is not finite" in r for r in reasons)
+    bif = roa("bifurcate", study, "-o", run, "--no-orbits")
+    assert bif.exit_code == 0, bif.stderr
+    assert "(x = 0.2, v = 0)" in bif.stdout
