@@ -24,6 +24,7 @@ COMMANDS = {
     "secondary": "roa_cli.cli.secondary:secondary",
     "compare": "roa_cli.cli.compare:compare",
     "sweep": "roa_cli.cli.sweep:sweep",
+    "lower": "roa_cli.cli.lower:lower",
 }
 
 #: the first sentence of each command's help, which ``roa --help`` lists without importing

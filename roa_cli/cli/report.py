@@ -50,21 +50,37 @@ def report_data(f, plots=None, fmt="png", only=None) -> tuple[dict, object, list
               type=click.Choice(["scalarExample", "ROA_pixel", "p1_p2_plane", "Secondary",
                                  "limit_cycles", "limit_cycles_norms"]),
               help="Only this figure (repeatable; default: all).")
+@click.option("--require", "required", type=click.FloatRange(min=0), default=None,
+              metavar="R",
+              help="Gate: exit 0 if every initial function of norm <= R is proved attracted "
+                   "(R <= R_check), 1 if refuted (R >= R_hat), 3 if undecided.")
 @json_option
 @verbose_option
 @handle_errors
-def report(run, plots, fmt, only, as_json):
+def report(run, plots, fmt, only, required, as_json):
     """Every bound in RUN.h5 with its source and status, the combined R_hat (the smallest
     verified bound) and, with --plots, the paper's figures."""
-    from roa_cli.report.tables import bound_table, sweep_table
-
     t0 = time.perf_counter()
     with _open(run) as f:
         out, table, figs, sw = report_data(f, plots, fmt, only or None)
     out["seconds"] = round(time.perf_counter() - t0, 3)
+    verdict = None
+    if required is not None:
+        from roa_cli.report.gate import decide
+
+        verdict = decide(table, required)
+        out["require"] = verdict.to_json()
     if as_json:
         emit_json(out)
-        return
+    else:
+        _print(run, table, sw, figs, plots, verdict)
+    if verdict is not None and verdict.exit_code:
+        raise click.exceptions.Exit(verdict.exit_code)
+
+
+def _print(run, table, sw, figs, plots, verdict):
+    from roa_cli.report.tables import bound_table, sweep_table
+
     click.echo(bound_table(table, f"{table.study} ({run}), norm: {table.space}"))
     if sw is not None:
         click.echo("")
@@ -76,3 +92,7 @@ def report(run, plots, fmt, only, as_json):
         for o in figs:
             click.echo(f"  {o.label:<24} " + (o.path if o.path else o.note)
                        + (f"  ({o.note})" if o.path else ""))
+    if verdict is not None:
+        click.echo("")
+        click.echo(f"require R_X >= {verdict.required:g}: {verdict.status} (exit "
+                   f"{verdict.exit_code}): {verdict.reason}")

@@ -58,6 +58,7 @@ class BoundTable:
     rows: list[Bound]
     absent: dict[str, str]        # source -> why there is nothing (the command to run)
     target: Optional[dict] = None  # {parameter: value} the bifurcation target, if any
+    lower: Optional[object] = None  # roa_cli.store.lower.StoredLower: R_check <= R_X
 
     def best(self, sources=SOURCES) -> Optional[Bound]:
         """The smallest verified bound among ``sources`` (None if there is none)."""
@@ -87,7 +88,14 @@ class BoundTable:
                                                           **best.attained_by},
                 "study": self.study, "norm": self.space,
                 "bounds": [b.to_json() for b in self.rows],
-                "absent": dict(self.absent)}
+                "absent": dict(self.absent),
+                "R_check": None if self.lower is None else self.lower.R_check,
+                "lower": None if self.lower is None else {
+                    "R_check": self.lower.R_check, "certified": self.lower.certified,
+                    "method": self.lower.method, "r": self.lower.r,
+                    "alpha1": self.lower.alpha1, "alpha2": self.lower.alpha2,
+                    "ratio_to_R_hat": (self.lower.R_check / best.value
+                                       if best is not None and best.value else None)}}
 
 
 def _primary_rows(prim: read.Primary) -> list[Bound]:
@@ -183,4 +191,7 @@ def collect(f: h5py.File) -> BoundTable:
     else:
         rows += _equilibrium_rows(eq)
     target = None if eq is None else {eq.parameter: eq.target}
-    return BoundTable(study.name, study.norm.space, rows, absent, target)
+    from roa_cli.store.lower import read_lower
+
+    low = read_lower(f)     # no /lower group: the table shows no R_check (roa lower)
+    return BoundTable(study.name, study.norm.space, rows, absent, target, low)

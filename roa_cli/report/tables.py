@@ -50,6 +50,13 @@ def bound_table(table, title: str = "") -> str:
     else:
         lines.append(f"R_hat = {best.value:.6g}: the smallest verified bound, from {best.source} "
                      f"({best.name}{', ' + _attained(best) if _attained(best) else ''})")
+    low = table.lower
+    if low is not None:
+        kind = "certified" if low.certified else "floating point"
+        hi = "inf" if best is None else f"{best.value:.6g}"
+        ratio = "" if best is None else f", R_check / R_hat = {low.R_check / best.value:.3g}"
+        lines.append(f"R_X in [R_check, R_hat] = [{low.R_check:.6g}, {hi}] (R_check from roa "
+                     f"lower, {kind}{ratio})")
     for src, why in table.absent.items():
         lines.append(f"  absent: {src}: {why}")
     return "\n".join(lines)

@@ -1,0 +1,84 @@
+"""What roa lower works on: x_e, the linearisation, the delayed states, the norm; or why not.
+
+:func:`equilibrium` is the one place that decides x_e (Newton from ``system.equilibrium`` or
+0). The method applies (docs/lower.md) when there is at most one delay, x_e is exponentially
+stable, the rhs is twice continuously differentiable (checked by roa_cli.lower.remainder), and
+the norm is pc, a quotient norm whose history holds every delayed state, or m2 when the
+nonlinearity does not involve the delayed states. Otherwise :class:`NotApplicableError`
+(exit code 2) says which condition fails.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from roa_cli.bifurcation.equilibria import EquilibriumError, linearise, refine_equilibrium
+from roa_cli.bifurcation.roots import rightmost_roots
+from roa_cli.errors import InputError
+
+
+class NotApplicableError(InputError):
+    """The Lyapunov-Krasovskii bound does not apply to this study (exit code 2)."""
+
+
+def equilibrium(study, system) -> np.ndarray:
+    """x_e: Newton from the study's ``system.equilibrium`` (zeros when absent)."""
+    x0 = np.zeros(system.n) if study.system.equilibrium is None \
+        else np.asarray(study.system.equilibrium, dtype=float)
+    try:
+        return refine_equilibrium(system, x0)
+    except EquilibriumError as exc:
+        raise NotApplicableError(str(exc), **study.where("system.equilibrium")) from None
+
+
+@dataclass
+class Problem:
+    """x' = A0 x + A1 x(t - h) + g about x_e; D the delayed states; the norm."""
+
+    x_e: np.ndarray
+    A0: np.ndarray
+    A1: np.ndarray
+    h: float
+    D: tuple[int, ...]
+    space: str
+    outer: float
+    abscissa: float          # the real part of the rightmost characteristic root
+
+
+def setup(study, system) -> Problem:
+    """The problem of ``study`` at ``system``'s parameter values, or NotApplicableError."""
+    if system.K > 1:
+        raise NotApplicableError(
+            f"{system.K} distinct delays {list(system.delays)}: roa lower handles one delay "
+            f"(the Lyapunov matrix of several delays needs a boundary value problem on the "
+            f"common grid of commensurate delays, not implemented)",
+            **study.where("system.rhs"))
+    x_e = equilibrium(study, system)
+    lin = linearise(system, x_e)
+    n = system.n
+    if system.K == 0:
+        A1, h, D = np.zeros((n, n)), 0.0, ()
+    else:
+        A1, h, D = lin.A[0], float(system.delays[0]), tuple(system.delayed_states[0])
+    roots = rightmost_roots(lin)
+    top = float(roots.roots.real.max()) if roots.roots.size else -np.inf
+    if not top < 0:
+        raise NotApplicableError(
+            f"x_e = {x_e.tolist()} is not exponentially stable (rightmost characteristic "
+            f"root {complex(roots.roots[0]):.6g}): there is no radius of attraction to bound",
+            **study.where("system.equilibrium"))
+    norm = study.norm
+    if norm.space == "quotient":
+        hist = {system.states.index(s) for s in norm.history}   # 'auto' resolved on load
+        missing = [system.states[j] for j in D if j not in hist]
+        if missing:
+            raise NotApplicableError(
+                f"the quotient norm's history leaves out the delayed state(s) {missing}: the "
+                f"functional needs their past, which this norm does not bound",
+                **study.where("norm.history"))
+    elif norm.space not in ("pc", "m2"):
+        raise NotApplicableError(f"no bound of the functional in the norm {norm.space!r}",
+                                 **study.where("norm.space"))
+    return Problem(x_e, lin.A0, A1, h, D, norm.space, float(norm.outer), top)

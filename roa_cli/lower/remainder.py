@@ -1,0 +1,120 @@
+"""A bound of the nonlinear remainder g = f(x_e + x, x_e + y) - A0 x - A1 y over a ball.
+
+With z = (x, y), y = the delayed states x_D(t - h), Taylor's formula with integral remainder
+gives, for each component, g_i(z) = int_0^1 (1 - s) z^T H_i(x_e + s z) z ds (H_i the Hessian of
+f_i; g(0) = 0 and Dg(0) = 0 at the equilibrium). With |x|, |y| <= r the point x_e + s z lies in
+the box x_e +- s r, where interval evaluation (roa_cli.lower.interval) bounds every Hessian
+entry; with h_xx, h_xy, h_yy the spectral norms of the entrywise bounds of the blocks,
+|z^T H z| <= (h_xx + h_xy) |x|^2 + (h_yy + h_xy) |y|^2, and
+
+    |g(x, y)| <= c0(r) |x|^2 + c1(r) |y|^2,
+    c0 = || (int_0^1 (1 - s) (h_xx,i + h_xy,i)(s r) ds)_i ||_2   (c1 alike),
+
+the integral over s bounded by the upper sums on LEVELS equal cells (each cell takes the
+Hessian bound of its outer radius; nested boxes make the bound monotone in s). So
+|g| <= gamma0(r) |x| + gamma1(r) |y| with gamma_k = r c_k(r) (docs/lower.md, step 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from roa_cli.expr.diff import derivative
+from roa_cli.expr.nodes import Num, Node
+from roa_cli.lower.interval import DomainError, check_smooth, magnitude
+
+#: cells of the s-integral of the Taylor remainder
+LEVELS = 256
+
+
+class Remainder:
+    """The remainder bound of ``system`` at ``x_e`` with the delayed states ``D``."""
+
+    def __init__(self, system, x_e: np.ndarray, D: tuple[int, ...]):
+        for name, tree in zip(system.states, system.canonical_rhs):
+            check_smooth(tree, where=f"system.rhs.{name}")
+        self.system = system
+        self.x_e = np.asarray(x_e, dtype=float)
+        self.n = system.n
+        self.D = tuple(D)
+        xs = list(system.states)
+        ys = [system.delayed_symbol(0, j) for j in self.D]
+        self.names = xs + ys
+        zero = Num(0.0)
+        first = [[derivative(f, v) for v in self.names] for f in system.canonical_rhs]
+        self.hessian: list[list[list[Node]]] = [
+            [[derivative(d, w) for w in self.names] for d in row] for row in first]
+        nx = self.n
+        #: g does not depend on the delayed states nonlinearly (f is affine in y)
+        self.y_free = all(H[a][b] == zero for H in self.hessian
+                          for a in range(len(self.names)) for b in range(len(self.names))
+                          if a >= nx or b >= nx)
+        self._zero = zero
+
+    def _boxes(self, rho: np.ndarray) -> dict:
+        boxes = {}
+        for j, s in enumerate(self.system.states):
+            boxes[s] = (self.x_e[j] - rho, self.x_e[j] + rho)
+        for q, j in enumerate(self.D):
+            boxes[self.names[self.n + q]] = (self.x_e[j] - rho, self.x_e[j] + rho)
+        return boxes
+
+    def hessian_bounds(self, rho: np.ndarray) -> np.ndarray:
+        """Entrywise bounds |H_i[a, b]| over the boxes x_e +- rho: (len(rho), n, m, m);
+        inf where a box leaves the domain of the rhs."""
+        rho = np.atleast_1d(np.asarray(rho, dtype=float))
+        m = len(self.names)
+        out = np.zeros((rho.size, self.n, m, m))
+        values = self.system.values
+        for i, H in enumerate(self.hessian):
+            for a in range(m):
+                for b in range(a, m):
+                    tree = H[a][b]
+                    if tree == self._zero:
+                        continue
+                    try:
+                        v = magnitude(tree, self._boxes(rho), values)
+                    except DomainError:
+                        v = np.array([self._one(tree, r) for r in rho])
+                    out[:, i, a, b] = v
+                    out[:, i, b, a] = v
+        return out
+
+    def _one(self, tree: Node, r: float) -> float:
+        try:
+            return float(magnitude(tree, self._boxes(np.array([r])), self.system.values)[0])
+        except DomainError:
+            return np.inf
+
+    def coefficients(self, r) -> tuple[np.ndarray, np.ndarray]:
+        """(c0(r), c1(r)) for radii r (R,): |g(x, y)| <= c0 |x|^2 + c1 |y|^2 for |x|, |y| <= r."""
+        r = np.atleast_1d(np.asarray(r, dtype=float))
+        s = np.arange(1, LEVELS + 1) / LEVELS
+        w = (s - s ** 2 / 2) - ((s - 1 / LEVELS) - (s - 1 / LEVELS) ** 2 / 2)  # int (1-s) ds
+        rho = (r[:, None] * s[None, :]).reshape(-1)
+        Hb = self.hessian_bounds(rho)
+        nx = self.n
+        with np.errstate(invalid="ignore"):
+            hxx = _spec(Hb[..., :nx, :nx])
+            hxy = _spec(Hb[..., :nx, nx:]) if self.D else np.zeros_like(hxx)
+            hyy = _spec(Hb[..., nx:, nx:]) if self.D else np.zeros_like(hxx)
+        shape = (r.size, LEVELS, self.n)
+        c0i = np.einsum("k,rki->ri", w, (hxx + hxy).reshape(shape))
+        c1i = np.einsum("k,rki->ri", w, (hyy + hxy).reshape(shape))
+        return np.sqrt((c0i ** 2).sum(axis=1)), np.sqrt((c1i ** 2).sum(axis=1))
+
+    def gammas(self, r) -> tuple[np.ndarray, np.ndarray]:
+        """(gamma0(r), gamma1(r)): |g| <= gamma0 |x| + gamma1 |y| for |x|, |y| <= r."""
+        r = np.atleast_1d(np.asarray(r, dtype=float))
+        c0, c1 = self.coefficients(r)
+        return r * c0, r * c1
+
+
+def _spec(M: np.ndarray) -> np.ndarray:
+    """Spectral norms of a stack of nonnegative matrices (..., a, b); inf if any entry is."""
+    if M.shape[-1] == 0 or M.shape[-2] == 0:
+        return np.zeros(M.shape[:-2])
+    bad = ~np.all(np.isfinite(M), axis=(-2, -1))
+    out = np.linalg.norm(np.where(bad[..., None, None], 0.0, M), 2, axis=(-2, -1))
+    # round up: the norm is computed in floating point
+    return np.where(bad, np.inf, out * (1 + 1e-12))

@@ -1,0 +1,96 @@
+"""``roa lower``: R_check <= R_X for a study, from the functional of complete type.
+
+Steps (docs/lower.md): x_e and the linearisation (roa_cli.lower.problem), the remainder bound
+(roa_cli.lower.remainder), the Lyapunov matrix and the functional's constants
+(roa_cli.lower.lyapunov, roa_cli.lower.functional) for the identity weights and for the tuned
+ones (roa_cli.lower.tune), and for each the largest radius with dv/dt < 0
+(roa_cli.lower.estimate). The result is the larger of the two estimates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from roa_cli.lower import problem as _problem
+from roa_cli.lower.estimate import Estimate, GammaTable, estimate
+from roa_cli.lower.functional import constants
+from roa_cli.lower.remainder import Remainder
+from roa_cli.lower.tune import identity, search
+
+METHOD = "Lyapunov-Krasovskii functional of complete type (Kharitonov 2013), floating point"
+
+
+@dataclass
+class LowerResult:
+    """R_check with what it rests on; ``plain`` is the estimate with W0 = W1 = W2 = I."""
+
+    study: str
+    space: str
+    x_e: np.ndarray
+    delay: float
+    abscissa: float
+    best: Estimate
+    plain: Estimate
+    search: dict
+    seconds: float
+    certified: bool = False
+    notes: list = field(default_factory=list)
+
+    @property
+    def R_check(self) -> float:
+        return self.best.R_check
+
+    def to_json(self) -> dict:
+        def est(e: Estimate) -> dict:
+            c = e.constants
+            return {"R_check": e.R_check, "r": e.r, "alpha1": e.alpha1, "alpha2": e.alpha2,
+                    "gamma0": e.gamma0, "gamma1": e.gamma1, "margin": e.margin,
+                    "weights": e.weights.to_json(),
+                    "constants": {"u0": c.u0, "mu": c.mu, "m1": c.m1, "m2": c.m2, "hs": c.hs,
+                                  "w0": c.w0, "w1": c.w1, "w2": c.w2,
+                                  "lyapunov_residual": c.residual}}
+        return {"R_check": self.R_check, "method": METHOD, "certified": self.certified,
+                "study": self.study, "norm": self.space, "x_e": self.x_e.tolist(),
+                "delay": self.delay, "rightmost_root_real_part": self.abscissa,
+                "tuned": est(self.best), "identity": est(self.plain),
+                "gain_over_identity": (self.best.R_check / self.plain.R_check
+                                       if self.plain.R_check > 0 else None),
+                "search": self.search, "seconds": self.seconds, "notes": list(self.notes)}
+
+
+def lower_bound(study, system=None, *, tune: bool = True) -> LowerResult:
+    """R_check for ``study`` (at ``system``'s parameter values, default the study's)."""
+    from roa_cli.system import compile_system
+
+    t0 = time.perf_counter()
+    system = compile_system(study.system) if system is None else system
+    pb = _problem.setup(study, system)
+    rem = Remainder(system, pb.x_e, pb.D)
+    if pb.space == "m2" and not rem.y_free:
+        raise _problem.NotApplicableError(
+            "in M2 the delayed values x(t - h) of the initial function are not bounded by its "
+            "norm, and the rhs is nonlinear in them: the local bound of the nonlinearity does "
+            "not apply (use norm.space: pc or quotient)", **study.where("norm.space"))
+    table = GammaTable.build(rem)
+    n, d = system.n, len(pb.D)
+    with_delay = bool(pb.D)
+
+    def full(w):
+        c = constants(pb.A0, pb.A1, pb.h, pb.D, w)
+        return estimate(c, w, rem, table, pb.space, pb.outer, with_delay)
+
+    plain = full(identity(n, d))
+    best, info = plain, {"evaluations": 0}
+    if tune:
+        w, info = search(pb, table)
+        tuned = full(w)
+        if tuned.R_check > best.R_check:
+            best = tuned
+    notes = []
+    if best.R_check <= 0:
+        notes.append("no radius with dv/dt < 0 was found: R_check = 0 proves nothing")
+    return LowerResult(study.name, pb.space, pb.x_e, pb.h, pb.abscissa, best, plain, info,
+                       round(time.perf_counter() - t0, 3), notes=notes)
