@@ -7,7 +7,8 @@ roa_cli.lower.functional and roa_cli.lower.remainder, for every segment with |x(
     dv/dt <= -[a, b, J] S(r) [a, b, J]^T,
     S = [[w0 - 2 g0 u0, -g1 u0, -g0 mu], [-g1 u0, w1, -g1 mu], [-g0 mu, -g1 mu, w2]],
 
-g0, g1 = gamma0(r), gamma1(r). S has non-positive off-diagonal entries, so on the nonnegative
+g0, g1 = gamma0(r), gamma1(r); u0 and mu are taken over the rows where g is not identically
+zero (``u0g``, ``mug``: g^T U(0) x only sees those rows). S has non-positive off-diagonal entries, so on the nonnegative
 orthant the form is positive exactly when S is positive definite. If it is, a solution from phi
 with ||phi|| < R_check keeps alpha1 |x(t)|^2 <= v(x_t) <= v(phi) <= alpha2 ||phi||^2 <
 alpha1 r^2, hence stays in the ball of radius r, where v decreases strictly: x_e attracts it.
@@ -28,14 +29,14 @@ def s_matrix(c: Constants, g0, g1, with_delay: bool) -> np.ndarray:
     g0 = np.atleast_1d(np.asarray(g0, dtype=float))
     g1 = np.atleast_1d(np.asarray(g1, dtype=float))
     if not with_delay:
-        return (c.w0 - 2 * g0 * c.u0)[:, None, None]
+        return (c.w0 - 2 * g0 * c.u0g)[:, None, None]
     S = np.empty((g0.size, 3, 3))
-    S[:, 0, 0] = c.w0 - 2 * g0 * c.u0
+    S[:, 0, 0] = c.w0 - 2 * g0 * c.u0g
     S[:, 1, 1] = c.w1
     S[:, 2, 2] = c.w2
-    S[:, 0, 1] = S[:, 1, 0] = -g1 * c.u0
-    S[:, 0, 2] = S[:, 2, 0] = -g0 * c.mu
-    S[:, 1, 2] = S[:, 2, 1] = -g1 * c.mu
+    S[:, 0, 1] = S[:, 1, 0] = -g1 * c.u0g
+    S[:, 0, 2] = S[:, 2, 0] = -g0 * c.mug
+    S[:, 1, 2] = S[:, 2, 1] = -g1 * c.mug
     return S
 
 

@@ -3,16 +3,16 @@
 For x' = A0 x + A1 x(t - h) and weights W0, W1, W2 (W1, W2 nonzero only on the delayed
 states D), with U the Lyapunov matrix of W = W0 + W1 + h W2 (Kharitonov 2013, sec. 2.9):
 
-    v(phi) = phi(0)^T U(0) phi(0) + 2 phi(0)^T int_{-h}^0 U(h + theta) A1 phi(theta) dtheta
+    v(phi) = phi(0)^T U(0) phi(0) + 2 phi(0)^T int_{-h}^0 U(-h - theta) A1 phi(theta) dtheta
              + int int phi(t1)^T A1^T U(t1 - t2) A1 phi(t2) dt1 dt2
              + int_{-h}^0 phi(theta)^T (W1 + (h + theta) W2) phi(theta) dtheta,
 
     dv/dt = -x^T W0 x - x(t-h)^T W1 x(t-h) - int_{-h}^0 x(t+theta)^T W2 x(t+theta) dtheta
-            + 2 g^T (U(0) x + int_{-h}^0 U(h + theta) A1 x(t + theta) dtheta)
+            + 2 g^T (U(0) x + int_{-h}^0 U(-h - theta) A1 x(t + theta) dtheta)
 
 along x' = A0 x + A1 x(t-h) + g. The constants this module computes (docs/lower.md, step 2):
 
-- ``u0 = ||U(0)||``, ``mu^2 = int_0^h ||U(s) A1_D||^2 ds``, ``m1 = int_0^h ||U(s) A1_D|| ds``,
+- ``u0 = ||U(0)||``, ``mu^2 = int_0^h ||U(-s) A1_D||^2 ds``, ``m1 = int_0^h ||U(-s) A1_D|| ds``,
   ``m2 = int int ||A1_D^T U(t1 - t2) A1_D||``, ``hs^2`` its Hilbert-Schmidt analogue, each
   an upper sum on the grid plus a Lipschitz term for the variation inside a cell;
 - ``alpha1``: the largest alpha with [[W0 + alpha (A0 + A0^T), alpha A1_D], [alpha A1_D^T,
@@ -53,6 +53,8 @@ class Constants:
 
     u0: float
     mu: float
+    u0g: float       # ||U(0)|| and mu with only the rows where g is not identically 0
+    mug: float
     m1: float
     m2: float
     hs: float
@@ -93,8 +95,11 @@ def alpha1(A0: np.ndarray, A1D: np.ndarray, W0: np.ndarray, W1: np.ndarray) -> f
 
 
 def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
-              weights: Weights, cells: int = CELLS) -> Constants:
-    """The functional's constants for the weights (one Lyapunov matrix, one grid)."""
+              weights: Weights, cells: int = CELLS, active=None) -> Constants:
+    """The functional's constants for the weights (one Lyapunov matrix, one grid).
+
+    ``active``: the components where the nonlinearity g may be nonzero (default all): the
+    term 2 g^T (U(0) x + ...) of dv/dt only sees those rows (``u0g``, ``mug``)."""
     n = A0.shape[0]
     lam = lambda M: float(np.linalg.eigvalsh(M).min()) if M.size else 0.0  # noqa: E731
     nrm = lambda M: float(np.linalg.norm(M, 2)) if M.size else 0.0        # noqa: E731
@@ -103,8 +108,10 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
     U = LyapunovMatrix(A0, A1, h, weights.W0 + W1 + h * W2)
     A1D = A1[:, list(D)] if D else np.zeros((n, 0))
     U0 = U.U0
+    G = list(range(n)) if active is None else list(active)
     u0 = float(np.linalg.norm(U0, 2))
-    mu = m1 = m2 = hs = 0.0
+    u0g = float(np.linalg.norm(U0[G, :], 2)) if G else 0.0
+    mu = m1 = m2 = hs = mug = 0.0
     w1, w2 = lam(weights.W1), lam(weights.W2)
     schur = 0.0
     if D and h > 0 and np.any(A1D):
@@ -116,16 +123,19 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
         # ||U'|| <= ||U|| ||A0|| + ||U(. - h)|| ||A1|| on (0, h); the grid maxima, widened
         # by one cell's worth of that growth, bound ||U|| between the nodes
         dU = (nY.max() * a0 + nZ.max() * a1) * (1 + 2 * dt * (a0 + a1))
-        f1 = np.linalg.norm(Y @ A1D, 2, axis=(1, 2))
+        f1 = np.linalg.norm(np.swapaxes(Y, 1, 2) @ A1D, 2, axis=(1, 2))   # U(-s) = U(s)^T
+        f1g = np.linalg.norm((np.swapaxes(Y, 1, 2) @ A1D)[:, G, :], 2, axis=(1, 2)) if G \
+            else np.zeros_like(f1)
         f2 = np.linalg.norm(np.swapaxes(A1D, 0, 1)[None] @ Y @ A1D, 2, axis=(1, 2))
         c1 = _cell_max(f1, dU * a1, dt)
         c2 = _cell_max(f2, dU * a1 * a1, dt)
         weight = 2.0 * (h - theta[:-1])          # int int over the square: 2 (h - s) ds
         m1 = float(c1.sum() * dt)
         mu = math.sqrt(float((c1 ** 2).sum() * dt))
+        mug = math.sqrt(float((_cell_max(f1g, dU * a1, dt) ** 2).sum() * dt)) if G else 0.0
         m2 = float((weight * c2).sum() * dt)
         hs = math.sqrt(float((weight * c2 ** 2).sum() * dt))
-        # int_0^h ||U(s) A1_D||^2 / lambda_min(W1 + s W2) ds, upper sum
+        # int_0^h ||U(-s) A1_D||^2 / lambda_min(W1 + s W2) ds, upper sum
         schur = float((c1 ** 2 / (w1 + theta[:-1] * w2)).sum() * dt) if w1 > 0 else math.inf
     a1 = alpha1(A0, A1D, weights.W0, weights.W1) if D else alpha1(
         A0, np.zeros((n, 0)), weights.W0, np.zeros((0, 0)))
@@ -133,7 +143,7 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
     # dropped: v >= phi(0)^T (U(0) - int k1 W(theta)^-1 k1^T) phi(0) (docs/lower.md)
     a1 = max(a1, float(np.linalg.eigvalsh(U0).min()) - schur)
     return Constants(
-        u0=u0, mu=mu, m1=m1, m2=m2, hs=hs, w0=lam(weights.W0), w1=w1, w2=w2,
+        u0=u0, mu=mu, u0g=u0g, mug=mug, m1=m1, m2=m2, hs=hs, w0=lam(weights.W0), w1=w1, w2=w2,
         nW1=nrm(weights.W1), nW2=nrm(weights.W2), h=float(h), alpha1=a1,
         U0=U0, residual=U.residual)
 

@@ -11,6 +11,7 @@ nonlinearity does not involve the delayed states. Otherwise :class:`NotApplicabl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -45,6 +46,7 @@ class Problem:
     space: str
     outer: float
     abscissa: float          # the real part of the rightmost characteristic root
+    active: Optional[tuple[int, ...]] = None   # components where g is not identically 0
 
 
 def setup(study, system) -> Problem:

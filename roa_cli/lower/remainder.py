@@ -50,6 +50,9 @@ class Remainder:
                           for a in range(len(self.names)) for b in range(len(self.names))
                           if a >= nx or b >= nx)
         self._zero = zero
+        #: the components of g that are not identically 0 (the rest of f is affine)
+        self.active = tuple(i for i, H in enumerate(self.hessian)
+                            if any(e != zero for row in H for e in row))
 
     def _boxes(self, rho: np.ndarray) -> dict:
         boxes = {}

@@ -74,12 +74,13 @@ def lower_bound(study, system=None, *, tune: bool = True) -> LowerResult:
             "in M2 the delayed values x(t - h) of the initial function are not bounded by its "
             "norm, and the rhs is nonlinear in them: the local bound of the nonlinearity does "
             "not apply (use norm.space: pc or quotient)", **study.where("norm.space"))
+    pb.active = rem.active
     table = GammaTable.build(rem)
     n, d = system.n, len(pb.D)
     with_delay = bool(pb.D)
 
     def full(w):
-        c = constants(pb.A0, pb.A1, pb.h, pb.D, w)
+        c = constants(pb.A0, pb.A1, pb.h, pb.D, w, active=rem.active)
         return estimate(c, w, rem, table, pb.space, pb.outer, with_delay)
 
     plain = full(identity(n, d))

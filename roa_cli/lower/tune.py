@@ -45,7 +45,8 @@ def identity(n: int, d: int) -> Weights:
 def fast_value(problem, table, w: Weights, cells: int = SEARCH_CELLS) -> float:
     """An estimate of R_check for the weights w (0 where it fails)."""
     try:
-        c = constants(problem.A0, problem.A1, problem.h, problem.D, w, cells=cells)
+        c = constants(problem.A0, problem.A1, problem.h, problem.D, w, cells=cells,
+                      active=problem.active)
     except LyapunovError:
         return 0.0
     a2 = alpha2(c, problem.space, problem.outer)
