@@ -18,7 +18,8 @@ def render(result) -> str:
              f"converges to x_e",
              f"  dv/dt < 0 for |x| <= r = {b.r:.6g}; alpha1 = {b.alpha1:.6g}, alpha2 = "
              f"{b.alpha2:.6g} (v between alpha1 |phi(0)|^2 and alpha2 ||phi||^2)",
-             f"  nonlinearity: |g| <= {b.gamma0:.4g} |x| + {b.gamma1:.4g} |x(t - h)| at r",
+             "  nonlinearity at r: |g| <= " + " + ".join(
+                 f"{g:.4g} |{v}|" for g, v in zip(b.gamma, result.variables) if g > 0),
              "  weights: W0 = diag(" + ", ".join(f"{v:.4g}" for v in b.weights.W0.diagonal())
              + "), W1 = diag(" + ", ".join(f"{v:.4g}" for v in b.weights.W1.diagonal())
              + "), W2 = diag(" + ", ".join(f"{v:.4g}" for v in b.weights.W2.diagonal()) + ")",

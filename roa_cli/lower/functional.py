@@ -55,6 +55,9 @@ class Constants:
     mu: float
     u0g: float       # ||U(0)|| and mu with only the rows where g is not identically 0
     mug: float
+    beta: np.ndarray  # (n,) ||U(0)[G, j]||: |g^T U(0) x| <= |g| sum_j beta_j |x_j|
+    d0: np.ndarray    # (n,) diagonal of W0 (lambda_min(W0) each if W0 is not diagonal)
+    d1: np.ndarray    # (|D|,) the same for W1
     m1: float
     m2: float
     hs: float
@@ -76,6 +79,16 @@ def embed(Wd: np.ndarray, D: tuple[int, ...], n: int) -> np.ndarray:
         idx = np.asarray(D)
         out[np.ix_(idx, idx)] = Wd
     return out
+
+
+def _diag(W: np.ndarray) -> np.ndarray:
+    """x^T W x >= sum_j d_j x_j^2: the diagonal of a diagonal W, else lambda_min(W) each."""
+    W = np.asarray(W, dtype=float)
+    if W.size == 0:
+        return np.zeros(0)
+    if np.count_nonzero(W - np.diag(np.diag(W))) == 0:
+        return np.diag(W).copy()
+    return np.full(W.shape[0], float(np.linalg.eigvalsh(W).min()))
 
 
 def _cell_max(f: np.ndarray, lip: float, dt: float) -> np.ndarray:
@@ -111,6 +124,7 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
     G = list(range(n)) if active is None else list(active)
     u0 = float(np.linalg.norm(U0, 2))
     u0g = float(np.linalg.norm(U0[G, :], 2)) if G else 0.0
+    beta = np.linalg.norm(U0[G, :], axis=0) * (1 + 1e-12) if G else np.zeros(n)
     mu = m1 = m2 = hs = mug = 0.0
     w1, w2 = lam(weights.W1), lam(weights.W2)
     schur = 0.0
@@ -143,7 +157,8 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
     # dropped: v >= phi(0)^T (U(0) - int k1 W(theta)^-1 k1^T) phi(0) (docs/lower.md)
     a1 = max(a1, float(np.linalg.eigvalsh(U0).min()) - schur)
     return Constants(
-        u0=u0, mu=mu, u0g=u0g, mug=mug, m1=m1, m2=m2, hs=hs, w0=lam(weights.W0), w1=w1, w2=w2,
+        u0=u0, mu=mu, u0g=u0g, mug=mug, beta=beta, d0=_diag(weights.W0),
+        d1=_diag(weights.W1), m1=m1, m2=m2, hs=hs, w0=lam(weights.W0), w1=w1, w2=w2,
         nW1=nrm(weights.W1), nW2=nrm(weights.W2), h=float(h), alpha1=a1,
         U0=U0, residual=U.residual)
 

@@ -4,15 +4,15 @@ With z = (x, y), y = the delayed states x_D(t - h), Taylor's formula with integr
 gives, for each component, g_i(z) = int_0^1 (1 - s) z^T H_i(x_e + s z) z ds (H_i the Hessian of
 f_i; g(0) = 0 and Dg(0) = 0 at the equilibrium). With |x|, |y| <= r the point x_e + s z lies in
 the box x_e +- s r, where interval evaluation (roa_cli.lower.interval) bounds every Hessian
-entry; with h_xx, h_xy, h_yy the spectral norms of the entrywise bounds of the blocks,
-|z^T H z| <= (h_xx + h_xy) |x|^2 + (h_yy + h_xy) |y|^2, and
+entry by h_iab(s r); with 2 |z_a z_b| <= z_a^2 + z_b^2, |z^T H_i z| <= sum_a (sum_b h_iab) z_a^2,
+and
 
-    |g(x, y)| <= c0(r) |x|^2 + c1(r) |y|^2,
-    c0 = || (int_0^1 (1 - s) (h_xx,i + h_xy,i)(s r) ds)_i ||_2   (c1 alike),
+    |g(x, y)| <= sum_a kappa_a(r) z_a^2,
+    kappa_a = || (int_0^1 (1 - s) sum_b h_iab(s r) ds)_i ||_2,
 
 the integral over s bounded by the upper sums on LEVELS equal cells (each cell takes the
-Hessian bound of its outer radius; nested boxes make the bound monotone in s). So
-|g| <= gamma0(r) |x| + gamma1(r) |y| with gamma_k = r c_k(r) (docs/lower.md, step 3).
+Hessian bound of its outer radius; nested boxes make the bound monotone in s). As |z_a| <= r,
+|g| <= sum_a gamma_a(r) |z_a| with gamma_a = r kappa_a(r) (docs/lower.md, step 3).
 """
 
 from __future__ import annotations
@@ -89,35 +89,22 @@ class Remainder:
         except DomainError:
             return np.inf
 
-    def coefficients(self, r) -> tuple[np.ndarray, np.ndarray]:
-        """(c0(r), c1(r)) for radii r (R,): |g(x, y)| <= c0 |x|^2 + c1 |y|^2 for |x|, |y| <= r."""
+    def kappa(self, r) -> np.ndarray:
+        """kappa (R, m) for radii r (R,): |g(x, y)| <= sum_a kappa_a z_a^2 for |x|, |y| <= r,
+        z = (x, y) (m = n + |D| entries)."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
         s = np.arange(1, LEVELS + 1) / LEVELS
         w = (s - s ** 2 / 2) - ((s - 1 / LEVELS) - (s - 1 / LEVELS) ** 2 / 2)  # int (1-s) ds
         rho = (r[:, None] * s[None, :]).reshape(-1)
-        Hb = self.hessian_bounds(rho)
-        nx = self.n
+        Hb = self.hessian_bounds(rho)                    # (R L, n, m, m)
         with np.errstate(invalid="ignore"):
-            hxx = _spec(Hb[..., :nx, :nx])
-            hxy = _spec(Hb[..., :nx, nx:]) if self.D else np.zeros_like(hxx)
-            hyy = _spec(Hb[..., nx:, nx:]) if self.D else np.zeros_like(hxx)
-        shape = (r.size, LEVELS, self.n)
-        c0i = np.einsum("k,rki->ri", w, (hxx + hxy).reshape(shape))
-        c1i = np.einsum("k,rki->ri", w, (hyy + hxy).reshape(shape))
-        return np.sqrt((c0i ** 2).sum(axis=1)), np.sqrt((c1i ** 2).sum(axis=1))
+            rows = Hb.sum(axis=-1)                       # |z^T H z| <= sum_a (sum_b h_ab) z_a^2
+        m = len(self.names)
+        k = np.einsum("l,rlia->ria", w, rows.reshape(r.size, LEVELS, self.n, m))
+        with np.errstate(invalid="ignore"):
+            return np.sqrt((k ** 2).sum(axis=1)) * (1 + 1e-12)   # Minkowski over i; round up
 
-    def gammas(self, r) -> tuple[np.ndarray, np.ndarray]:
-        """(gamma0(r), gamma1(r)): |g| <= gamma0 |x| + gamma1 |y| for |x|, |y| <= r."""
+    def gammas(self, r) -> np.ndarray:
+        """gamma (R, m) = r kappa(r): |g| <= sum_a gamma_a |z_a| for |x|, |y| <= r."""
         r = np.atleast_1d(np.asarray(r, dtype=float))
-        c0, c1 = self.coefficients(r)
-        return r * c0, r * c1
-
-
-def _spec(M: np.ndarray) -> np.ndarray:
-    """Spectral norms of a stack of nonnegative matrices (..., a, b); inf if any entry is."""
-    if M.shape[-1] == 0 or M.shape[-2] == 0:
-        return np.zeros(M.shape[:-2])
-    bad = ~np.all(np.isfinite(M), axis=(-2, -1))
-    out = np.linalg.norm(np.where(bad[..., None, None], 0.0, M), 2, axis=(-2, -1))
-    # round up: the norm is computed in floating point
-    return np.where(bad, np.inf, out * (1 + 1e-12))
+        return r[:, None] * self.kappa(r)

@@ -38,6 +38,7 @@ class LowerResult:
     seconds: float
     certified: bool = False
     notes: list = field(default_factory=list)
+    variables: tuple = ()      # names of the entries of gamma: states, then delayed states
 
     @property
     def R_check(self) -> float:
@@ -47,9 +48,10 @@ class LowerResult:
         def est(e: Estimate) -> dict:
             c = e.constants
             return {"R_check": e.R_check, "r": e.r, "alpha1": e.alpha1, "alpha2": e.alpha2,
-                    "gamma0": e.gamma0, "gamma1": e.gamma1, "margin": e.margin,
+                    "gamma": e.gamma.tolist(), "margin": e.margin,
                     "weights": e.weights.to_json(),
                     "constants": {"u0": c.u0, "mu": c.mu, "m1": c.m1, "m2": c.m2, "hs": c.hs,
+                                  "u0_g": c.u0g, "mu_g": c.mug, "beta": c.beta.tolist(),
                                   "w0": c.w0, "w1": c.w1, "w2": c.w2,
                                   "lyapunov_residual": c.residual}}
         return {"R_check": self.R_check, "method": METHOD, "certified": self.certified,
@@ -58,7 +60,7 @@ class LowerResult:
                 "tuned": est(self.best), "identity": est(self.plain),
                 "gain_over_identity": (self.best.R_check / self.plain.R_check
                                        if self.plain.R_check > 0 else None),
-                "search": self.search, "seconds": self.seconds, "notes": list(self.notes)}
+                "gamma_variables": list(self.variables), "search": self.search, "seconds": self.seconds, "notes": list(self.notes)}
 
 
 def lower_bound(study, system=None, *, tune: bool = True) -> LowerResult:
@@ -93,5 +95,6 @@ def lower_bound(study, system=None, *, tune: bool = True) -> LowerResult:
     notes = []
     if best.R_check <= 0:
         notes.append("no radius with dv/dt < 0 was found: R_check = 0 proves nothing")
+    names = tuple(system.states) + tuple(f"{system.states[j]}(t - {pb.h:g})" for j in pb.D)
     return LowerResult(study.name, pb.space, pb.x_e, pb.h, pb.abscissa, best, plain, info,
-                       round(time.perf_counter() - t0, 3), notes=notes)
+                       round(time.perf_counter() - t0, 3), notes=notes, variables=names)

@@ -3,8 +3,8 @@
 Written whole by ``roa lower`` (an older group is replaced). Root attributes of the group:
 ``layout``, ``R_check``, ``method``, ``certified``, ``norm_space``, ``x_e``, ``delay``; one
 subgroup per weight choice (``tuned``, ``identity``) with the attributes of the estimate
-(``R_check``, ``r``, ``alpha1``, ``alpha2``, ``gamma0``, ``gamma1``, ``margin``) and the
-datasets ``W0``, ``W1``, ``W2``, ``U0``; ``result`` holds the command's JSON.
+(``R_check``, ``r``, ``alpha1``, ``alpha2``, ``margin``) and the datasets ``W0``, ``W1``,
+``W2``, ``U0``, ``gamma`` (|g| <= gamma . (|x_1|, ..., |x_D(t - h)|) at r); ``result`` holds the command's JSON.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from roa_cli.store.runfile import TEXT, replace_group
 
 GROUP = "lower"
 LAYOUT = "roa-lower/1"
-_ESTIMATE_ATTRS = ("R_check", "r", "alpha1", "alpha2", "gamma0", "gamma1", "margin")
+_ESTIMATE_ATTRS = ("R_check", "r", "alpha1", "alpha2", "margin")
 
 
 def write_lower(f: h5py.File, result) -> h5py.Group:
@@ -44,6 +44,7 @@ def write_lower(f: h5py.File, result) -> h5py.Group:
         for k in ("W0", "W1", "W2"):
             s.create_dataset(k, data=np.asarray(getattr(est.weights, k), dtype=float))
         s.create_dataset("U0", data=np.asarray(est.constants.U0, dtype=float))
+        s.create_dataset("gamma", data=np.asarray(est.gamma, dtype=float))
     g.create_dataset("result", data=json.dumps(result.to_json(), default=float), dtype=TEXT)
     return g
 
