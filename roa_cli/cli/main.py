@@ -45,6 +45,8 @@ SUMMARIES = {
     "compare": "Bounds of several run files (systems or configurations) side by side.",
     "sweep": "Bounds on the radius of attraction at every value of the study's sweep "
              "parameter.",
+    "lower": "A lower bound R_check <= R_X from a Lyapunov-Krasovskii functional of "
+             "complete type; results go to RUN.h5 (group /lower).",
 }
 
 
