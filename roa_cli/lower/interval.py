@@ -4,7 +4,9 @@ A box is one interval per variable, given as arrays ``lo``, ``hi`` of a common s
 B boxes are evaluated at once. The result encloses the expression's range over each box:
 every operation widens its result outward by a few units in the last place (``_out``), which
 covers the rounding of numpy's arithmetic and of libm's functions (within 1-2 ulp). Parameters
-and constants are points (``values``). A tree that uses a non-smooth or non-whitelisted
+and constants are points (``values``). Where a box leaves a function's domain (log of a
+non-positive number, division by an interval containing 0, overflow to a NaN) the enclosure
+of that box is the whole line (-inf, inf): no bound, never a wrong one. A tree that uses a non-smooth or non-whitelisted
 function (abs, sign, step, at0, min, max, atan2) is refused (:class:`NonSmoothError`): the
 remainder bound of roa_cli.lower.remainder needs second derivatives.
 """
@@ -30,9 +32,9 @@ class NonSmoothError(RoaError):
 
     exit_code = 2
 
-
-class DomainError(RoaError):
-    """The box leaves the domain of a function (log of a non-positive number, ...)."""
+    def __init__(self, message: str, key: str = ""):
+        super().__init__(message)
+        self.key = key
 
 
 def check_smooth(node: Node, where: str = "rhs") -> None:
@@ -41,7 +43,7 @@ def check_smooth(node: Node, where: str = "rhs") -> None:
         if isinstance(n, Call) and n.func in NON_SMOOTH:
             raise NonSmoothError(f"{where} uses {n.func}(), which is not twice continuously "
                                  f"differentiable: the Taylor bound of the nonlinearity (and "
-                                 f"hence roa lower) does not apply")
+                                 f"hence roa lower) does not apply", key=where)
         if isinstance(n, Delayed):
             raise TypeError("interval evaluation needs canonical trees (no Delayed nodes)")
 
@@ -61,10 +63,16 @@ def _mul(a, b):
     return _out(p.min(axis=0), p.max(axis=0))
 
 
+def _whole(lo, hi, bad):
+    """The enclosure with the boxes ``bad`` widened to the whole line."""
+    return np.where(bad, -np.inf, lo), np.where(bad, np.inf, hi)
+
+
 def _div(a, b):
-    if np.any((b[0] <= 0) & (b[1] >= 0)):
-        raise DomainError("division by an interval that contains 0")
-    return _mul(a, (1.0 / b[1], 1.0 / b[0]))
+    bad = (b[0] <= 0) & (b[1] >= 0)
+    safe = (np.where(bad, 1.0, b[0]), np.where(bad, 1.0, b[1]))
+    lo, hi = _mul(a, (1.0 / safe[1], 1.0 / safe[0]))
+    return _whole(lo, hi, bad)
 
 
 def _ipow(a, k: int):
@@ -112,17 +120,20 @@ def _call(func: str, args):
     if func == "exp":
         return _monotone(np.exp, args[0])
     if func in ("log", "sqrt"):
-        if np.any(args[0][0] < 0) or (func == "log" and np.any(args[0][0] <= 0)):
-            raise DomainError(f"{func} of an interval reaching {float(np.min(args[0][0])):g}")
-        lo, hi = _monotone(np.log if func == "log" else np.sqrt, args[0])
-        return (np.maximum(lo, 0.0) if func == "sqrt" else lo), hi
+        a0, a1 = args[0]
+        bad = (a0 <= 0) if func == "log" else (a0 < 0)
+        safe = (np.where(bad, 1.0, a0), np.where(bad, 1.0, a1))
+        lo, hi = _monotone(np.log if func == "log" else np.sqrt, safe)
+        return _whole(np.maximum(lo, 0.0) if func == "sqrt" else lo, hi, bad)
     if func in ("tanh", "sinh", "atan"):
         return _monotone(getattr(np, {"atan": "arctan"}.get(func, func)), args[0])
     if func in ("asin", "acos"):
-        if np.any(args[0][0] < -1) or np.any(args[0][1] > 1):
-            raise DomainError(f"{func} of an interval outside [-1, 1]")
+        a0, a1 = args[0]
+        bad = (a0 < -1) | (a1 > 1)
+        safe = (np.where(bad, 0.0, a0), np.where(bad, 0.0, a1))
         f = np.arcsin if func == "asin" else np.arccos
-        return _monotone(f, args[0], increasing=(func == "asin"))
+        lo, hi = _monotone(f, safe, increasing=(func == "asin"))
+        return _whole(lo, hi, bad)
     if func == "cosh":
         lo, hi = args[0]
         m = np.maximum(np.cosh(lo), np.cosh(hi))
@@ -131,9 +142,9 @@ def _call(func: str, args):
     if func == "tan":
         lo, hi = args[0]
         k = np.floor((lo + math.pi / 2) / math.pi)
-        if np.any(k * math.pi + math.pi / 2 <= hi):
-            raise DomainError("tan over an interval that contains a pole")
-        return _monotone(np.tan, args[0])
+        bad = k * math.pi + math.pi / 2 <= hi
+        t_lo, t_hi = _monotone(np.tan, args[0])
+        return _whole(t_lo, t_hi, bad)
     raise NonSmoothError(f"{func}() has no interval extension in roa lower")
 
 
@@ -152,7 +163,7 @@ def _power(a, b):
 def evaluate(node: Node, boxes: Mapping[str, tuple[np.ndarray, np.ndarray]],
              values: Mapping[str, float]):
     """Enclosure (lo, hi) of ``node`` over the boxes; names in ``boxes`` are intervals, names
-    in ``values`` points. Raises :class:`DomainError` where the box leaves the domain."""
+    in ``values`` points; (-inf, inf) for a box that leaves the domain."""
     shape = np.shape(next(iter(boxes.values()))[0]) if boxes else ()
     memo: dict[Node, tuple] = {}
 
@@ -194,11 +205,10 @@ def evaluate(node: Node, boxes: Mapping[str, tuple[np.ndarray, np.ndarray]],
         memo[n] = out
         return out
 
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         lo, hi = ev(node)
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-        raise DomainError("the enclosure is not a number")
-    return lo, hi
+    bad = np.isnan(lo) | np.isnan(hi)
+    return _whole(lo, hi, bad)
 
 
 def magnitude(node: Node, boxes, values) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from roa_cli.expr.diff import derivative
 from roa_cli.expr.nodes import Num, Node
-from roa_cli.lower.interval import DomainError, check_smooth, magnitude
+from roa_cli.lower.interval import check_smooth, magnitude
 
 #: cells of the s-integral of the Taylor remainder
 LEVELS = 256
@@ -75,19 +75,10 @@ class Remainder:
                     tree = H[a][b]
                     if tree == self._zero:
                         continue
-                    try:
-                        v = magnitude(tree, self._boxes(rho), values)
-                    except DomainError:
-                        v = np.array([self._one(tree, r) for r in rho])
+                    v = magnitude(tree, self._boxes(rho), values)   # inf off the domain
                     out[:, i, a, b] = v
                     out[:, i, b, a] = v
         return out
-
-    def _one(self, tree: Node, r: float) -> float:
-        try:
-            return float(magnitude(tree, self._boxes(np.array([r])), self.system.values)[0])
-        except DomainError:
-            return np.inf
 
     def kappa(self, r) -> np.ndarray:
         """kappa (R, m) for radii r (R,): |g(x, y)| <= sum_a kappa_a z_a^2 for |x|, |y| <= r,

@@ -17,6 +17,7 @@ import numpy as np
 from roa_cli.lower import problem as _problem
 from roa_cli.lower.estimate import Estimate, GammaTable, estimate
 from roa_cli.lower.functional import constants
+from roa_cli.lower.interval import NonSmoothError
 from roa_cli.lower.remainder import Remainder
 from roa_cli.lower.tune import identity, search
 
@@ -70,7 +71,10 @@ def lower_bound(study, system=None, *, tune: bool = True) -> LowerResult:
     t0 = time.perf_counter()
     system = compile_system(study.system) if system is None else system
     pb = _problem.setup(study, system)
-    rem = Remainder(system, pb.x_e, pb.D)
+    try:
+        rem = Remainder(system, pb.x_e, pb.D)
+    except NonSmoothError as exc:
+        raise _problem.NotApplicableError(str(exc), **study.where(exc.key)) from None
     if pb.space == "m2" and not rem.y_free:
         raise _problem.NotApplicableError(
             "in M2 the delayed values x(t - h) of the initial function are not bounded by its "

@@ -62,8 +62,9 @@ def test_m2_without_delayed_nonlinearity(roa, tmp_path):
 
 @pytest.fixture
 def cubic_with_lower(tmp_path_factory, tmp_path, roa):
-    """The cubic run of the report tests (R_X = 1, verified R_hat -> 1) plus roa lower."""
-    src = cached_run(tmp_path_factory)
+    """The cubic run of the report tests, star scan only (R_X = 1, verified R_hat -> 1), plus
+    roa lower."""
+    src = cached_run(tmp_path_factory, secondary=False, bifurcate=False, grid=False)
     run = tmp_path / "run.h5"
     shutil.copy(src, run)
     study = write_study(tmp_path)

@@ -6,7 +6,7 @@ import pytest
 from roa_cli.expr.compile import compile_numpy
 from roa_cli.expr.parse import Scope
 from roa_cli.expr.parse import parse_expression as _parse
-from roa_cli.lower.interval import DomainError, NonSmoothError, check_smooth, evaluate
+from roa_cli.lower.interval import NonSmoothError, check_smooth, evaluate
 
 def parse_expression(text):
     return _parse(text, Scope(variables=("x", "y")))
@@ -52,7 +52,12 @@ def test_sin_range_exact_at_extrema():
 def test_refusals():
     with pytest.raises(NonSmoothError):
         check_smooth(parse_expression("abs(x) + 1"))
-    with pytest.raises(DomainError):
-        evaluate(parse_expression("log(x)"), {"x": (np.array([-1.0]), np.array([1.0]))}, {})
-    with pytest.raises(DomainError):
-        evaluate(parse_expression("1 / x"), {"x": (np.array([-1.0]), np.array([1.0]))}, {})
+    # off the domain: no bound (the whole line) for that box only
+    x = {"x": (np.array([-1.0, 0.5]), np.array([1.0, 1.0]))}
+    for text in ("log(x)", "1 / x", "sqrt(x)", "asin(x - 0.2)"):
+        lo, hi = evaluate(parse_expression(text), x, {})
+        assert lo[0] == -np.inf and hi[0] == np.inf, text
+        assert np.isfinite(lo[1]) and np.isfinite(hi[1]), text
+    lo, hi = evaluate(parse_expression("exp(x)**400 - exp(x)**400"),
+                      {"x": (np.array([0.0, 3.0]), np.array([1.0, 4.0]))}, {})
+    assert np.isfinite(lo[0]) and lo[1] == -np.inf and hi[1] == np.inf
