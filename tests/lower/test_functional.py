@@ -84,8 +84,10 @@ def test_bounds_hold_for_random_functions(A0, A1, h, D):
     W1, W2 = embed(w.W1, D, n), embed(w.W2, D, n)
     U = LyapunovMatrix(A0, A1, h, w.W0 + W1 + h * W2)
     a2 = alpha2(c, "pc")
+    a2_m2 = alpha2(c, "m2")
+    a2_inf = alpha2(c, "quotient", float("inf"))
     rng = np.random.default_rng(7)
-    worst_lo, worst_hi = np.inf, 0.0
+    worst_lo, worst_hi, worst_m2, worst_inf = np.inf, 0.0, 0.0, 0.0
     for _ in range(6):
         coef = rng.standard_normal((3, n))
         phi = lambda th, coef=coef: (coef[0] + coef[1] * np.sin(3 * th[:, None])  # noqa
@@ -97,8 +99,19 @@ def test_bounds_hold_for_random_functions(A0, A1, h, D):
         sup = max(np.linalg.norm(phi(th), axis=1).max(), np.linalg.norm(p0))
         worst_lo = min(worst_lo, v / (p0 @ p0))
         worst_hi = max(worst_hi, v / sup ** 2)
+        t, w = nodes(-h, 0.0)
+        l2 = np.sqrt(w @ (phi(t) ** 2).sum(axis=1))
+        worst_m2 = max(worst_m2, v / (np.linalg.norm(p0) + l2) ** 2)
+        # quotient, outer inf, history = D: max(|phi_P(0)|, sup |phi_D|)
+        P = [j for j in range(n) if j not in D]
+        q = max(np.linalg.norm(p0[P]) if P else 0.0,
+                max(np.linalg.norm(phi(th)[:, list(D)], axis=1).max(),
+                    np.linalg.norm(p0[list(D)])))
+        worst_inf = max(worst_inf, v / q ** 2)
     assert c.alpha1 <= worst_lo
     assert worst_hi <= a2
+    assert worst_m2 <= a2_m2
+    assert worst_inf <= a2_inf
     assert c.alpha1 > 0
 
 
