@@ -15,9 +15,10 @@ along x' = A0 x + A1 x(t-h) + g. The constants this module computes (docs/lower.
 - ``u0 = ||U(0)||``, ``mu^2 = int_0^h ||U(-s) A1_D||^2 ds``, ``m1 = int_0^h ||U(-s) A1_D|| ds``,
   ``m2 = int int ||A1_D^T U(t1 - t2) A1_D||``, ``hs^2`` its Hilbert-Schmidt analogue, each
   an upper sum on the grid plus a Lipschitz term for the variation inside a cell;
-- ``alpha1``: the largest alpha with [[W0 + alpha (A0 + A0^T), alpha A1_D], [alpha A1_D^T,
-  W1_DD]] >= 0; then v(phi) - alpha |phi(0)|^2 does not increase along the linear system
-  and tends to 0, so v(phi) >= alpha1 |phi(0)|^2;
+- ``alpha1``: the largest alpha with [[W0 + h w2 I_D + alpha (A0 + A0^T), alpha A1_D],
+  [alpha A1_D^T, W1_DD]] >= 0 (w2 = lambda_min W2); then v(phi) - alpha |phi(0)|^2 -
+  w2 int (h + theta) |phi_D|^2 does not increase along the linear system and tends to 0, so
+  v(phi) >= alpha1 |phi(0)|^2 (or the Schur bound, if larger);
 - ``alpha2`` with v(phi) <= alpha2 ||phi||^2 in the study's norm (:func:`alpha2`).
 """
 
@@ -151,8 +152,10 @@ def constants(A0: np.ndarray, A1: np.ndarray, h: float, D: tuple[int, ...],
         hs = math.sqrt(float((weight * c2 ** 2).sum() * dt))
         # int_0^h ||U(-s) A1_D||^2 / lambda_min(W1 + s W2) ds, upper sum
         schur = float((c1 ** 2 / (w1 + theta[:-1] * w2)).sum() * dt) if w1 > 0 else math.inf
-    a1 = alpha1(A0, A1D, weights.W0, weights.W1) if D else alpha1(
-        A0, np.zeros((n, 0)), weights.W0, np.zeros((0, 0)))
+    # Kharitonov's bound, with w = v - alpha |x|^2 - w2 int (h + theta) |x_D|^2: its
+    # derivative gains -h w2 |x_D(t)|^2 and keeps int x^T (W2 - w2 I) x >= 0 (docs/lower.md)
+    a1 = alpha1(A0, A1D, weights.W0 + h * w2 * embed(np.eye(len(D)), D, n), weights.W1) \
+        if D else alpha1(A0, np.zeros((n, 0)), weights.W0, np.zeros((0, 0)))
     # second lower bound: minimise v over phi(theta < 0) with the double integral (>= 0)
     # dropped: v >= phi(0)^T (U(0) - int k1 W(theta)^-1 k1^T) phi(0) (docs/lower.md)
     a1 = max(a1, float(np.linalg.eigvalsh(U0).min()) - schur)

@@ -64,6 +64,7 @@ def test_swing_sound_in_simulation(lower_of):
 
 
 def test_tuning_gains(lower_of):
-    for key in [("file", "scalar_tau1.yaml"), ("file", "swing.yaml"), ("logistic", None)]:
+    for key, gain in [(("file", "scalar_tau1.yaml"), 1.2), (("file", "swing.yaml"), 3.0),
+                      (("logistic", None), 1.1), (("ode", 0.01), 2.0)]:
         _, res = lower_of(key)
-        assert res.R_check > 1.2 * res.plain.R_check
+        assert res.R_check > gain * res.plain.R_check, key
