@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from roa_cli.bifurcation.equilibria import EquilibriumError, linearise, refine_equilibrium
+from roa_cli.bifurcation.equilibria import linearise
 from roa_cli.bifurcation.roots import rightmost_roots
 from roa_cli.errors import InputError
 
@@ -25,13 +25,15 @@ class NotApplicableError(InputError):
 
 
 def equilibrium(study, system) -> np.ndarray:
-    """x_e: Newton from the study's ``system.equilibrium`` (zeros when absent)."""
-    x0 = np.zeros(system.n) if study.system.equilibrium is None \
-        else np.asarray(study.system.equilibrium, dtype=float)
+    """x_e of the study at ``system``'s parameter values (roa_cli.equilibrium.resolve: the
+    study's exact values, its Newton guess, or Newton from 0)."""
+    from roa_cli.equilibrium import resolve
+
     try:
-        return refine_equilibrium(system, x0)
-    except EquilibriumError as exc:
-        raise NotApplicableError(str(exc), **study.where("system.equilibrium")) from None
+        return resolve(study.system, system, study.where("system.equilibrium"), follow=True).x
+    except InputError as exc:
+        raise NotApplicableError(exc.message, file=exc.file, line=exc.line,
+                                 key=exc.key) from None
 
 
 @dataclass
