@@ -24,6 +24,7 @@ COMMANDS = {
     "secondary": "roa_cli.cli.secondary:secondary",
     "compare": "roa_cli.cli.compare:compare",
     "sweep": "roa_cli.cli.sweep:sweep",
+    "lower": "roa_cli.cli.lower:lower",
 }
 
 #: the first sentence of each command's help, which ``roa --help`` lists without importing
@@ -44,6 +45,8 @@ SUMMARIES = {
     "compare": "Bounds of several run files (systems or configurations) side by side.",
     "sweep": "Bounds on the radius of attraction at every value of the study's sweep "
              "parameter.",
+    "lower": "A lower bound R_check <= R_X from a Lyapunov-Krasovskii functional of "
+             "complete type; results go to RUN.h5 (group /lower).",
 }
 
 
