@@ -61,8 +61,9 @@ def study_conflicts(f: h5py.File, study, replaces: tuple[str, ...] = ()) -> list
     if stored is None:
         if str(f.attrs.get("study_hash", "")) == study_hash(study):
             return []
-        return ["the file holds results of another study (it records no per-section "
-                "identity)"]
+        return ["its study hash differs from this study's (the file records no per-section "
+                "identity: it was written by an older roa, whose hash may differ for the same "
+                "study)"]
     old = json.loads(str(stored))
     new = section_hashes(study)
     changed = [s for s in SECTIONS if old.get(s) != new.get(s)]
