@@ -184,6 +184,10 @@ class SweepPoint:
     seconds: float = 0.0
     run_file: str = ""
     reason: str = ""
+    #: the lower bound of ``roa lower`` at this value (``roa sweep --lower``; None: not
+    #: computed, or the method does not apply: ``lower_note`` says why)
+    R_check: Optional[float] = None
+    lower_note: str = ""
 
     def _min(self, key, verified_only=False):
         best = None
@@ -219,7 +223,8 @@ class SweepPoint:
                 "R_hat_T_family": None if sb is None else sb[1],
                 "families": {k: v.to_json() for k, v in self.families.items()},
                 "trajectories": self.trajectories, "seconds": round(self.seconds, 3),
-                "run_file": self.run_file or None, "reason": self.reason or None}
+                "run_file": self.run_file or None, "reason": self.reason or None,
+                "R_check": self.R_check, "lower_note": self.lower_note or None}
 
 
 @dataclass
@@ -283,6 +288,9 @@ def _create_group(f: h5py.File, res: SweepResult, params: dict[str, int]) -> h5p
     ds("trajectories", (V,), "i8", "trajectories simulated at this value", "1", 0)
     ds("seconds", (V,), "f8", "wall time of this value", "s", np.nan)
     ds("run_file", (V,), TEXT, "the run file of the study at this value (empty: not kept)", "")
+    ds("R_check", (V,), "f8", "lower bound R_check of roa lower (NaN: not computed or not "
+       "applicable)", "norm", np.nan)
+    ds("lower_note", (V,), TEXT, "why there is no R_check (roa sweep --lower)", "")
     fg = g.create_group("families")
     for name in res.families:
         h = fg.create_group(name)
@@ -316,6 +324,8 @@ def _write_point(g: h5py.Group, i: int, pt: SweepPoint) -> None:
     g["trajectories"][i] = pt.trajectories
     g["seconds"][i] = pt.seconds
     g["run_file"][i] = pt.run_file
+    g["R_check"][i] = np.nan if pt.R_check is None else pt.R_check
+    g["lower_note"][i] = pt.lower_note
     for name, fa in pt.families.items():
         h = g["families"][name]
         for key in ("R_hat", "R_hat_T", "t_min"):
@@ -364,6 +374,9 @@ def read_sweep(f: h5py.File) -> Optional[SweepResult]:
                         trajectories=int(a["trajectories"][i]),
                         seconds=float(np.nan_to_num(a["seconds"][i])),
                         run_file=_str(a["run_file"][i]), reason=_str(a["reason"][i]))
+        if "R_check" in g:           # sweeps written before roa sweep --lower have none
+            pt.R_check = _opt(g["R_check"][i])
+            pt.lower_note = _str(g["lower_note"][i])
         if pt.status in ("bounded", "no bound found"):
             for name in fams:
                 h = fa[name]
@@ -415,14 +428,16 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
               secondary: Optional[bool] = None, keep_runs: Optional[str] = None,
               backend: Optional[str] = None, refine: bool = False,
               on_value: Optional[Callable[[SweepPoint, int, int], None]] = None,
-              progress_factory: Optional[Callable[[str], object]] = None) -> SweepResult:
+              progress_factory: Optional[Callable[[str], object]] = None,
+              lower: bool = False) -> SweepResult:
     """Sweep the study's ``sweep`` parameter (see the module docstring) into ``path``.
 
     ``families``/``values`` override the study's sweep section; ``rays``, ``half_rays``
     (directions with angle in [0, pi) only: p > 0 for one parameter) the scan's;
     ``secondary`` None = when available; ``keep_runs`` a directory where the per-value run
     files stay (default: they are deleted after their bounds are read). ``on_value(point, i,
-    count)`` is called after each value.
+    count)`` is called after each value. ``lower``: R_check (roa_cli.lower) at each value
+    where x_e is stable.
     """
     from roa_cli.report.read import read_primary
     from roa_cli.scan.run import run_scan
@@ -450,7 +465,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
                          key="--secondary")
     settings = {"families": list(names), "rays": rays, "half_rays": bool(half_rays),
                 "solver": dict(solver_overrides or {}), "secondary": use_secondary,
-                "refine": bool(refine), "scan": json.loads(json.dumps(
+                "refine": bool(refine), "lower": bool(lower), "scan": json.loads(json.dumps(
                     {k: getattr(study.scan, k) for k in ("scheme", "rays", "radius", "step",
                                                           "tolerance")}))}
     res = SweepResult(spec.parameter, names, [SweepPoint(v) for v in vals],
@@ -478,7 +493,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
                 t1 = time.perf_counter()
                 _one_value(study, spec.parameter, pt, names, rays, half_rays, solver_overrides,
                            use_secondary, workdir, keep_runs is not None, backend, refine,
-                           run_scan, read_run, read_primary, progress_factory)
+                           run_scan, read_run, read_primary, progress_factory, lower)
                 pt.seconds = time.perf_counter() - t1
                 _write_point(g, i, pt)
                 if on_value:
@@ -493,7 +508,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
 
 def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_overrides,
                use_secondary, workdir, keep, backend, refine, run_scan, read_run, read_primary,
-               progress_factory) -> None:
+               progress_factory, lower=False) -> None:
     v = pt.value
     stab = stability_at(study, parameter, v)
     pt.stable, pt.unstable, pt.rightmost = stab.stable, stab.unstable, stab.rightmost
@@ -532,3 +547,15 @@ def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_
                 fa.R_hat_T, fa.t_min, fa.verified = sec["R_hat_T"], sec["t_min"], sec["verified"]
     pt.status = "bounded" if pt.R_hat is not None else "no bound found"
     pt.run_file = os.path.abspath(run_path) if keep else ""
+    if lower:
+        _lower_at(st_v, pt)
+
+
+def _lower_at(study_v, pt: SweepPoint) -> None:
+    """R_check of the study at one sweep value, or why the method does not apply there."""
+    from roa_cli.lower.run import lower_bound
+
+    try:
+        pt.R_check = float(lower_bound(study_v).R_check)
+    except InputError as exc:          # the method's refusals (docs/lower.md, section 0)
+        pt.lower_note = exc.message

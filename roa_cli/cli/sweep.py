@@ -53,6 +53,9 @@ def _values(ctx, param, value):
 @click.option("--secondary/--no-secondary", "secondary", default=None,
               help="Secondary extraction with verification at each value (default: on).")
 @click.option("--refine", is_flag=True, help="The scan's refinement pass at each value.")
+@click.option("--lower", is_flag=True,
+              help="Also the lower bound R_check of roa lower at each stable value "
+                   "(docs/lower.md), drawn under the upper bounds.")
 @t_end_option
 @backend_option
 @click.option("--keep-runs", metavar="DIR", type=click.Path(file_okay=False, path_type=str),
@@ -67,7 +70,7 @@ def _values(ctx, param, value):
 @verbose_option
 @handle_errors
 def sweep(study, output, families, values, rays, half_rays, secondary, refine, t_end, backend,
-          keep_runs, run, plots, fmt, quiet, as_json):
+          keep_runs, run, plots, fmt, quiet, as_json, lower):
     """Bounds on the radius of attraction at every value of the study's sweep parameter."""
     from roa_cli.cli.progress import RoundProgress
     from roa_cli.cli.report import _open
@@ -101,7 +104,7 @@ def sweep(study, output, families, values, rays, half_rays, secondary, refine, t
     res = run_sweep(st, output, families=families, values=values, rays=rays,
                     half_rays=half_rays, solver_overrides=overrides, secondary=secondary,
                     keep_runs=keep_runs, backend=backend, refine=refine, on_value=on_value,
-                    progress_factory=None if quiet else progress)
+                    progress_factory=None if quiet else progress, lower=lower)
     with contextlib.ExitStack() as stack:
         f = stack.enter_context(read_run(output))
         src = stack.enter_context(_open(run)) if run else f

@@ -265,6 +265,11 @@ def norms_data(rd: RunData, sweep=None, orbits=None):
                                 else p.families[name].R_hat_T for p in sw.points])
                 curves.append(F.NormCurve(f"$\\hat R^{{\\mathcal{{T}}}}_{{{X}}}(\\Phi)$, {name}",
                                           v, sec, "x", c))
+        check = np.array([np.nan if p.R_check is None else p.R_check for p in sw.points])
+        if np.any(np.isfinite(check)):        # roa sweep --lower: the proven side, below
+            curves.append(F.NormCurve(f"$R_{{check}}$ (roa lower), lower bound on $R_{{{X}}}$",
+                                      np.array([p.value for p in sw.points]), check, "^",
+                                      "tab:green"))
     branch = read.read_branch(rd.f)
     unstable, unstable_values = [], []
     if branch is not None and branch.parameter == parameter:

@@ -461,8 +461,9 @@ def fig_limit_cycles_norms(curves: Sequence[NormCurve], path: str, *, parameter:
     if unstable:
         ax.plot([], [], lw=6, color="0.88", label="equilibrium unstable (no bound)")
     ax.set_xlabel(f"${_sym(parameter)}$")
-    ax.set_ylabel(f"upper bound on $R_{{{X}}}$")
+    lower = any("(roa lower)" in c.label for c in curves)
+    ax.set_ylabel(f"{'bounds' if lower else 'upper bound'} on $R_{{{X}}}$")
     ax.set_ylim(bottom=0.0)
-    fig.legend(fontsize=8, loc="outside lower center", ncols=3)
+    fig.legend(fontsize=8, loc="outside lower center", ncols=2)   # 3 long labels overflow
     ax.grid(True, lw=0.3, alpha=0.5)
     return _save(fig, path)

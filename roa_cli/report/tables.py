@@ -79,6 +79,9 @@ def sweep_table(sw, lc: Optional[dict] = None) -> str:
                                                          for c, w in zip(cols, widths))
     if lc is not None:
         head += f" {'R_hat_LC':>10}"
+    lower = any(p.R_check is not None or p.lower_note for p in sw.points)
+    if lower:
+        head += f" {'R_check':>10}"
     lines = [head]
     for pt in sw.points:
         row = f"{pt.value:>8.4g} {pt.status:<15}"
@@ -89,9 +92,14 @@ def sweep_table(sw, lc: Optional[dict] = None) -> str:
             row += f" {fmt(v) + mark:>{w}}"
         if lc is not None:
             row += f" {fmt(lc.get(pt.value)):>10}"
+        if lower:
+            row += f" {fmt(pt.R_check):>10}"
         lines.append(row)
     if sw.secondary and any(f.verified is False for p in sw.points for f in p.families.values()):
         lines.append("* not verified: the re-simulation converged; not a bound")
+    for p in sw.points:
+        if p.lower_note and p.status != "unstable":
+            lines.append(f"no R_check at {sw.parameter} = {p.value:g}: {p.lower_note}")
     unstable = [p.value for p in sw.points if p.status == "unstable"]
     if unstable:
         lines.append(f"unstable equilibrium (no bound) at {sw.parameter} = "

@@ -409,3 +409,18 @@ def test_turning_with_a_negative_chip_names_the_state_and_prints_clean_x_e(roa, 
     bif = roa("bifurcate", study, "-o", run, "--no-orbits")
     assert bif.exit_code == 0, bif.stderr
     assert "(x = 0.2, v = 0)" in bif.stdout
+
+
+def test_sweep_lower_gives_r_check_below_the_upper_bound(roa, tmp_path):
+    study = _write(tmp_path, "h.yaml", HUTCHINSON.format(tau=1) +
+                   "sweep:\n  parameter: tau\n  values: [0.5, 2]\n")
+    out = roa("sweep", study, "-o", tmp_path / "s.h5", "--no-secondary", "--quiet", "--lower",
+              "--plots", tmp_path / "figs", "--json")
+    assert out.exit_code == 0, out.stderr
+    stable, unstable = out.json["values"]
+    assert 0.0 < stable["R_check"] < stable["R_hat"]
+    assert unstable["status"] == "unstable" and unstable["R_check"] is None
+    assert (tmp_path / "figs" / "fig_limit_cycles_norms.png").exists()
+    rep = roa("report", tmp_path / "s.h5", "--json")       # read back from /sweep
+    assert rep.json["sweep"]["values"][0]["R_check"] == stable["R_check"]
+    assert "R_check" in roa("report", tmp_path / "s.h5").stdout
