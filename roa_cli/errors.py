@@ -77,6 +77,18 @@ class StoreError(RoaError):
     """An HDF5 run file that cannot be read or written as asked."""
 
 
+class StoreBusyError(StoreError):
+    """Another process writes the run file (exit code 1)."""
+
+    def __init__(self, message: str, *, file: str | None = None):
+        self.file = file
+        super().__init__(message)
+
+
+class StoreWriteError(StoreError):
+    """A write to the run file failed (a full disk, a file size limit); exit code 1."""
+
+
 class StoreMismatchError(StoreError, InputError):
     """``-o`` names a run file of a different study."""
 

@@ -2,7 +2,8 @@
 
 Exit codes (docs/study-format.md): 0 success, 1 a failed run (any other RoaError),
 2 bad input (InputError: a study file, an expression, a command-line value, a run file of
-another study), 130 interrupted (Ctrl-C). No traceback for any of these; unexpected
+another study), 130 interrupted by SIGINT (Ctrl-C), 143 stopped by SIGTERM (roa_cli.stop):
+what was finished stays in the run file. No traceback for any of these; unexpected
 exceptions (bugs) keep theirs.
 """
 
@@ -44,17 +45,22 @@ def error_message(exc: RoaError) -> str:
 
 def handle_errors(fn):
     """Decorator for a command callback: RoaError -> message on stderr + its exit code,
-    KeyboardInterrupt -> exit code 130 with a line saying what was kept."""
+    SIGINT / SIGTERM -> exit code 130 / 143 with a line saying what was kept."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        from roa_cli import stop
+
+        stop.install()
         try:
             return fn(*args, **kwargs)
         except RoaError as exc:
             click.echo(error_message(exc), err=True)
             raise click.exceptions.Exit(getattr(exc, "exit_code", 1)) from None
-        except KeyboardInterrupt:
-            click.echo(f"Interrupted; {_kept()}.", err=True)
-            raise click.exceptions.Exit(130) from None
+        except KeyboardInterrupt as exc:
+            code = getattr(exc, "exit_code", 130)
+            what = "Terminated (SIGTERM)" if code == 143 else "Interrupted"
+            click.echo(f"{what}; {_kept()}.", err=True)
+            raise click.exceptions.Exit(code) from None
     return wrapper
 
 

@@ -24,6 +24,7 @@ COMMANDS = {
     "secondary": "roa_cli.cli.secondary:secondary",
     "compare": "roa_cli.cli.compare:compare",
     "sweep": "roa_cli.cli.sweep:sweep",
+    "check": "roa_cli.cli.check:check",
 }
 
 #: the first sentence of each command's help, which ``roa --help`` lists without importing
@@ -44,6 +45,8 @@ SUMMARIES = {
     "compare": "Bounds of several run files (systems or configurations) side by side.",
     "sweep": "Bounds on the radius of attraction at every value of the study's sweep "
              "parameter.",
+    "check": "Verify RUN.h5 (tables, pieces, blocks, every sample decodes) and say what it "
+             "holds.",
 }
 
 
@@ -96,5 +99,5 @@ def main():
     equation (Scholl, Hagenmeyer, Groell: norm-based domains of attraction).
 
     Every command takes --json (one JSON object on stdout) and exits 0 on success, 1 on a
-    failed run, 2 on bad input, 130 when interrupted.
+    failed run, 2 on bad input, 130 when interrupted (SIGINT), 143 when stopped by SIGTERM.
     """

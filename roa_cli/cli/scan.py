@@ -52,7 +52,6 @@ def _fmt(v) -> str:
 @click.option("--lookahead", type=click.IntRange(min=1), default=1, show_default=True,
               help="Star: moduli per ray and round (more parallel work, more simulations).")
 @count_undecided_option
-@click.option("--float32", is_flag=True, help="Store trajectory samples as float32.")
 @t_end_option
 @backend_option
 @quiet_option
@@ -60,7 +59,7 @@ def _fmt(v) -> str:
 @verbose_option
 @handle_errors
 def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
-         float32, t_end, backend, quiet, as_json):
+         t_end, backend, quiet, as_json):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
     from roa_cli.study.load import load_study
@@ -72,7 +71,7 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
     bar = RoundProgress("scan", disable=True if quiet else None)
     try:
         res = run_scan(st, output, families=families, rays=rays, scheme=scheme, refine=refine,
-                       lookahead=lookahead, count_undecided=count_undecided, float32=float32,
+                       lookahead=lookahead, count_undecided=count_undecided,
                        backend=backend, solver_overrides=overrides, progress=bar,
                        grid=axes)
     finally:

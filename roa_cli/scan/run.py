@@ -24,8 +24,6 @@ from roa_cli.store.trajectories import TrajectorySet
 
 log = logging.getLogger(__name__)
 
-#: finished rounds reach the disk at least this often (seconds) even if the process is killed
-FLUSH_SECONDS = 10.0
 
 
 @dataclass
@@ -115,8 +113,8 @@ class ScanResult:
 class Scanner:
     """Runs schemes against an open run file."""
 
-    def __init__(self, ctx: ScanContext, f, float32=False, count_undecided=False,
-                 backend=None, progress=None):
+    def __init__(self, ctx: ScanContext, f, count_undecided=False, backend=None,
+                 progress=None):
         self.ctx = ctx
         self.f = f
         self.count_undecided = count_undecided
@@ -125,15 +123,13 @@ class Scanner:
         g = f.require_group("scan")
         g.attrs["description"] = "primary initial functions (sec:primary) and their trajectories"
         self.group = g
-        st = ctx.system.states
-        self.sets = [TrajectorySet(g.require_group(spec.name), ctx.system.n, len(fam.params),
-                                   ctx.options.output_step, float32, st, fam.params)
+        self.sets = [TrajectorySet.for_system(g.require_group(spec.name), ctx.system,
+                                              ctx.options, fam.params)
                      for spec, fam in zip(ctx.specs, ctx.families)]
         for spec, s in zip(ctx.specs, self.sets):
             s.g.attrs["phi"] = [str(t) for t in (spec.phi_text or ())]
             s.g.attrs["kind"] = "basis" if spec.basis is not None else "expression"
         self.next_id = 0
-        self._flushed = time.monotonic()
         self.rounds = 0
         self.simulated = 0
 
@@ -228,17 +224,19 @@ class Scanner:
         self.group.attrs["R_hat_description"] = (
             "min norm of simulated non-convergent primary functions (def:hat_R_X); NaN: none "
             "found; verdicts counted: " + ", ".join(counted_verdicts(self.count_undecided)))
-        # an HDF5 flush costs about a second on a large file: make finished rounds durable at
-        # most every FLUSH_SECONDS (Ctrl-C closes the file cleanly and keeps every round)
-        now = time.monotonic()
-        if now - self._flushed >= FLUSH_SECONDS:
-            self.f.flush()
-            self._flushed = now
+        self.f.flush()          # every finished round is durable (docs/hdf5-layout.md)
         return bounds
+
+    def keep_decided(self) -> None:
+        """After an interrupt (at a checkpoint, roa_cli.stop): write every trajectory decided
+        so far and the bounds they give."""
+        for s in self.sets:
+            s.flush(durable=False)
+        self.write_bounds()
 
 
 def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False,
-             lookahead=1, count_undecided=False, float32=False, backend=None,
+             lookahead=1, count_undecided=False, backend=None,
              solver_overrides=None, progress=None, grid=None) -> ScanResult:
     """Run the study's scan into ``path`` (created or added to)."""
     if study.scan is None:
@@ -249,56 +247,66 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
     kind = scheme or spec.scheme
     t0 = time.perf_counter()
     with open_run(path, study) as f:
-        sc = Scanner(ctx, f, float32, count_undecided, backend, progress)
-        _check_solver(f["scan"], ctx.options, path)
-        passes = int(f["scan"].attrs.get("passes", 0))
-        # reserve this run's pass ids first: an interrupted run never shares them with the next
-        f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
-        f.flush()
-        m = [len(fam.params) for fam in ctx.families]
-        nrays = int(rays or spec.rays)
-        refine_report = {}
-        extra = {}
-        if kind == "star":
-            sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
-                                     spec.odd, lookahead, spec.seed)
-            sc.run_scheme(sch, passes, "star")
-            main_bounds = sc.bounds()
-            if refine:
-                refine_report = _refine(sc, sch, spec, passes, lookahead, main_bounds)
-            passes += 2 if refine else 1
-        elif kind == "grid":
-            g = grid or spec.grid
-            if not g:
-                raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
-                                 file=study.source_path, key="scan.grid")
-            params = {q for fam in ctx.families for q in fam.params}
-            unknown = sorted(set(g) - params)
-            if unknown:
-                raise InputError(f"grid axis '{unknown[0]}' is not a parameter of the scanned "
-                                 f"families ({', '.join(sorted(params))})", key="--grid")
-            pts = []
-            for k, fam in enumerate(ctx.families):
-                for p in schemes.grid_points(g, fam.params):
-                    pts.append((k, p))
-            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "grid")
-            passes += 1
-        elif kind == "random":
-            pts = []
-            for k, fam in enumerate(ctx.families):
-                P = schemes.ball_points(len(fam.params), spec.samples, spec.radius[1],
-                                        spec.seed + k)
-                pts.extend((k, p) for p in P)
-            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "random")
-            extra["basin_stability"] = _basin_stability(sc, passes, spec.radius[1])
-            passes += 1
-        else:
-            raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
-        f["scan"].attrs["passes"] = passes
-        bounds = sc.write_bounds()
-        res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
-                         time.perf_counter() - t0, refine_report, kind, extra)
-        f["scan"].attrs["last_wall_seconds"] = res.wall
+        sc = Scanner(ctx, f, count_undecided, backend, progress)
+        try:
+            return _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead,
+                             grid)
+        except KeyboardInterrupt:
+            sc.keep_decided()
+            raise
+
+
+def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, grid):
+    """run_scan's passes on the open file."""
+    _check_solver(f["scan"], ctx.options, path)
+    passes = int(f["scan"].attrs.get("passes", 0))
+    # reserve this run's pass ids first: an interrupted run never shares them with the next
+    f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
+    f.flush()
+    m = [len(fam.params) for fam in ctx.families]
+    nrays = int(rays or spec.rays)
+    refine_report = {}
+    extra = {}
+    if kind == "star":
+        sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
+                                 spec.odd, lookahead, spec.seed)
+        sc.run_scheme(sch, passes, "star")
+        main_bounds = sc.bounds()
+        if refine:
+            refine_report = _refine(sc, sch, spec, passes, lookahead, main_bounds)
+        passes += 2 if refine else 1
+    elif kind == "grid":
+        g = grid or spec.grid
+        if not g:
+            raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
+                             file=study.source_path, key="scan.grid")
+        params = {q for fam in ctx.families for q in fam.params}
+        unknown = sorted(set(g) - params)
+        if unknown:
+            raise InputError(f"grid axis '{unknown[0]}' is not a parameter of the scanned "
+                             f"families ({', '.join(sorted(params))})", key="--grid")
+        pts = []
+        for k, fam in enumerate(ctx.families):
+            for p in schemes.grid_points(g, fam.params):
+                pts.append((k, p))
+        sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "grid")
+        passes += 1
+    elif kind == "random":
+        pts = []
+        for k, fam in enumerate(ctx.families):
+            P = schemes.ball_points(len(fam.params), spec.samples, spec.radius[1],
+                                    spec.seed + k)
+            pts.extend((k, p) for p in P)
+        sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "random")
+        extra["basin_stability"] = _basin_stability(sc, passes, spec.radius[1])
+        passes += 1
+    else:
+        raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
+    f["scan"].attrs["passes"] = passes
+    bounds = sc.write_bounds()
+    res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
+                     time.perf_counter() - t0, refine_report, kind, extra)
+    f["scan"].attrs["last_wall_seconds"] = res.wall
     return res
 
 

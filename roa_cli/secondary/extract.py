@@ -3,9 +3,8 @@
 Along a stored trajectory the engine already wrote r(t_k) = ||x_{t_k}||_X at every output
 sample (with the exact initial function in the windows that start before 0). So
 
-- :func:`row_minima` finds min_k r(t_k) and its first arg-min k for many trajectories of a
-  trajectory set in one streaming pass over the sample pool (linear in the stored samples,
-  a bounded block in memory at a time);
+- :func:`row_minima` gives min_k r(t_k) and its first arg-min k of trajectories of a
+  trajectory set (kept by the set while the scan ran, at full precision);
 - :func:`state_segment` rebuilds the minimising state x_{t_min} on [-tau_max, 0] as a cubic
   Hermite table (roa_cli.dde.initial.HistoryTable) that the engine can integrate: the output
   samples in [t_min - tau_max, t_min] with not-a-knot spline slopes, split at the first-order
@@ -30,73 +29,22 @@ from roa_cli.dde.controller import propagated_breakpoints
 from roa_cli.dde.initial import HistoryTable, hermite, hermite_slope
 from roa_cli.norms import window_geometry
 
-#: samples of the pool read at a time by :func:`row_minima`
-BLOCK = 1 << 20
 #: samples beyond the window used to fit the spline slopes at the window's ends
 EXTRA = 3
 
 
-def row_minima(group: h5py.Group, rows, block: int = BLOCK) -> tuple[np.ndarray, np.ndarray]:
-    """min over k of the stored r(t_k) of every trajectory row in ``rows``, and the first k
-    attaining it: two arrays (len(rows),), r_min (inf for a row without samples) and k_min
-    (-1 then).
+def row_minima(group: h5py.Group, rows) -> tuple[np.ndarray, np.ndarray]:
+    """min over k of r(t_k) of every trajectory row in ``rows``, and the first k attaining
+    it: two arrays (len(rows),), r_min (inf for a row without samples) and k_min (-1 then).
 
-    One pass over the pieces of the selected rows in pool order, reading ``samples/r`` in
-    ranges of at most ``block`` samples (a longer piece alone); NaN counts as +inf.
+    The trajectory set computed both while the scan ran, from the engine's full-precision
+    r(t_k) (NaN counted as +inf), and keeps them in ``traj/r_min`` and ``traj/k_min``.
     """
     rows = np.asarray(rows, dtype=np.int64)
-    out_r = np.full(rows.size, np.inf)
-    out_k = np.full(rows.size, -1, dtype=np.int64)
     if rows.size == 0:
-        return out_r, out_k
-    pc = group["pieces"]
-    traj = pc["traj"][...]
-    k0 = pc["k0"][...]
-    start = pc["start"][...]
-    count = pc["count"][...]
-    pos_of = {int(r): i for i, r in enumerate(rows)}
-    sel = np.flatnonzero(np.isin(traj, rows) & (count > 0))
-    if sel.size == 0:
-        return out_r, out_k
-    sel = sel[np.argsort(start[sel], kind="stable")]
-    r_ds = group["samples/r"]
-    piece_min = np.full(sel.size, np.inf)
-    piece_arg = np.full(sel.size, -1, dtype=np.int64)
-    i = 0
-    while i < sel.size:
-        a = int(start[sel[i]])
-        j = i + 1
-        while j < sel.size and int(start[sel[j]] + count[sel[j]]) - a <= block:
-            j += 1
-        b = int(start[sel[j - 1]] + count[sel[j - 1]])
-        arr = np.asarray(r_ds[a:b], dtype=float)
-        arr = np.where(np.isnan(arr), np.inf, arr)
-        s = start[sel[i:j]] - a
-        e = s + count[sel[i:j]]
-        # segments [s, e) of the pieces, with the gaps between them as segments of their own
-        bounds = np.unique(np.concatenate((s, e)))
-        bounds = bounds[bounds < arr.size]
-        mins = np.minimum.reduceat(arr, bounds)
-        lens = np.diff(np.append(bounds, arr.size))
-        hit = np.flatnonzero(arr == np.repeat(mins, lens))
-        seg_of_hit = np.searchsorted(bounds, hit, side="right") - 1
-        seg_first, first = np.unique(seg_of_hit, return_index=True)
-        arg = np.full(bounds.size, -1, dtype=np.int64)
-        arg[seg_first] = hit[first] - bounds[seg_first]
-        seg = np.searchsorted(bounds, s)
-        piece_min[i:j] = mins[seg]
-        piece_arg[i:j] = arg[seg]
-        i = j
-    for q, p in enumerate(sel):
-        if piece_arg[q] < 0:
-            continue
-        pos = pos_of[int(traj[p])]
-        val = piece_min[q]
-        k = int(k0[p]) + int(piece_arg[q])
-        if val < out_r[pos] or (val == out_r[pos] and (out_k[pos] < 0 or k < out_k[pos])):
-            out_r[pos] = val
-            out_k[pos] = k
-    return out_r, out_k
+        return np.full(0, np.inf), np.full(0, -1, dtype=np.int64)
+    t = group["traj"]
+    return t["r_min"][...][rows], t["k_min"][...][rows]
 
 
 @dataclass

@@ -38,7 +38,7 @@ from roa_cli.secondary.refine import Bisection
 from roa_cli.secondary.results import (Candidate, FamilyResult, Refinement, SecondaryResult,
                                        choose)
 from roa_cli.secondary.verify import Job, Simulator, scaled
-from roa_cli.store.runfile import SCHEMA_VERSION, open_run, replace_group, stored_study
+from roa_cli.store.runfile import open_run, read_run, replace_group, stored_study
 from roa_cli.store.trajectories import SampleReader, TrajectorySet, read_index
 
 log = logging.getLogger(__name__)
@@ -51,21 +51,17 @@ GROUP = "secondary"
 
 
 def check_run_file(path) -> None:
-    """A missing file or a file that is not a roa run file is bad input (exit code 2)."""
+    """A missing file or a file that is not a roa run file is bad input (exit code 2); a
+    damaged one a StoreError (exit code 1)."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise InputError("no such run file", file=path)
     if os.path.isdir(path) or not h5py.is_hdf5(path):
         raise InputError("not an HDF5 run file (write one with roa scan STUDY -o RUN.h5)",
                          file=path)
-    with h5py.File(path, "r") as f:
-        schema = f.attrs.get("schema")
-        if schema is None or "study" not in f:
-            raise InputError("not a roa run file (no 'schema' attribute or stored study)",
-                             file=path)
-        if str(schema) != SCHEMA_VERSION:
-            raise InputError(f"run file schema {schema!s}; this roa reads {SCHEMA_VERSION}",
-                             file=path)
+    with read_run(path, InputError) as f:
+        if "study" not in f:
+            raise InputError("not a roa run file (no stored study)", file=path)
 
 
 def _scan_families(f: h5py.File, path: str, wanted) -> list[str]:
@@ -171,7 +167,7 @@ def run_secondary(path, *, verify: bool = True, refine: bool = False,
     t0 = time.perf_counter()
     path = os.fspath(path)
     check_run_file(path)
-    with h5py.File(path, "r") as f:
+    with read_run(path) as f:
         study = stored_study(f)
         names = _scan_families(f, path, families)
     known = {fam.name for fam in study.families}
@@ -234,8 +230,7 @@ def run_secondary(path, *, verify: bool = True, refine: bool = False,
 
 
 def _tset(g: h5py.Group, ctx: _Context, params, doc: str, families=None) -> TrajectorySet:
-    ts = TrajectorySet(g, ctx.system.n, len(params), ctx.options.output_step, False,
-                       ctx.system.states, params)
+    ts = TrajectorySet.for_system(g, ctx.system, ctx.options, params)
     g.attrs["description"] = doc
     if families is not None:
         g.attrs["families"] = list(families)

@@ -5,24 +5,35 @@ Root attributes (docs/hdf5-layout.md): ``schema`` (this module's SCHEMA_VERSION)
 ``study_name``, ``study_hash``. The study is kept verbatim (``/study/source``) and resolved with
 defaults filled (``/study/resolved``, JSON). Commands add their own groups (``/scan``,
 ``/secondary``, ``/bifurcation``, ...). ``-o`` onto a file of another study is refused.
+
+Durability (docs/hdf5-layout.md, Durability): a writer holds an exclusive ``flock`` on the
+file (a second writer is refused with the first one's ``writer`` attribute: pid, host,
+command, start), HDF5's own locking is off, and the metadata cache never evicts, so the file
+on disk changes its structure only in ``flush()``: between two flushes it is the file of the
+last flush plus data that nothing points to yet. Readers open without a lock and see the last
+flush.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
+import fcntl
 import json
 import os
+import socket
+import sys
 from typing import Iterator
 
 import h5py
 import numpy as np
 
 from roa_cli import __version__
-from roa_cli.errors import StoreError, StoreMismatchError
+from roa_cli.errors import StoreBusyError, StoreError, StoreMismatchError, StoreWriteError
 from roa_cli.store import writer
 
-SCHEMA_VERSION = "roa-run/1"
+SCHEMA_VERSION = "roa-run/2"
 
 #: string dtype for variable-length UTF-8 text in datasets and attributes
 TEXT = h5py.string_dtype(encoding="utf-8")
@@ -39,25 +50,99 @@ def _study_identity(study) -> tuple[str, str, str]:
     return study_hash(study), resolved, study.source_text or ""
 
 
+def _fapl(write: bool) -> h5py.h5p.PropFAID:
+    """File access: no HDF5 file locking (roa's own flock decides, see :func:`_lock`) and,
+    for a writer, a metadata cache that only writes at a flush (no evictions)."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fclose_degree(h5py.h5f.CLOSE_STRONG)
+    fapl.set_file_locking(False, True)
+    if write:
+        cfg = fapl.get_mdc_config()
+        cfg.evictions_enabled = False
+        cfg.incr_mode = cfg.flash_incr_mode = cfg.decr_mode = 0    # required without evictions
+        fapl.set_mdc_config(cfg)
+    return fapl
+
+
+def _h5open(path: str, write: bool, create: bool) -> h5py.File:
+    fapl = _fapl(write)
+    name = path.encode()
+    if create:
+        fid = h5py.h5f.create(name, h5py.h5f.ACC_TRUNC, fapl=fapl)
+    else:
+        fid = h5py.h5f.open(name, h5py.h5f.ACC_RDWR if write else h5py.h5f.ACC_RDONLY,
+                            fapl=fapl)
+    return h5py.File(fid)
+
+
+def _writer_of(path: str) -> str:
+    """Who writes ``path`` according to its ``writer`` attribute ('' if unknown)."""
+    try:
+        with _h5open(path, write=False, create=False) as f:
+            w = f.attrs.get("writer")
+    except Exception:       # a file in its very first moments, or not HDF5 at all
+        return ""
+    if not w:
+        return ""
+    try:
+        d = json.loads(str(w))
+    except ValueError:
+        return str(w)
+    return (f"pid {d.get('pid')} on {d.get('host')}, '{d.get('command')}', "
+            f"since {d.get('started')}")
+
+
+def _lock(path: str) -> int:
+    """An exclusive flock on ``path`` (created empty if missing); returns its descriptor."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise StoreError(f"cannot open run file {path}: {exc.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise StoreError(f"cannot lock run file {path}: {exc.strerror}") from None
+        who = _writer_of(path) or "another process, not yet identified"
+        raise StoreBusyError(f"{path} is being written by another roa run ({who}); wait "
+                             f"for it to finish or write to another -o file",
+                             file=path) from None
+    return fd
+
+
+def _writer_record() -> str:
+    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                       "command": " ".join(["roa"] + sys.argv[1:]), "started": _now()})
+
+
 @contextlib.contextmanager
 def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.File]:
     """Open (or create) the run file of ``study`` for writing.
 
     A new file gets the root attributes and the stored study; an existing one must hold the
-    same study (same hash of the resolved study), else :class:`StoreMismatchError`.
+    same study (same hash of the resolved study), else :class:`StoreMismatchError`. The file
+    is locked for the duration (:func:`_lock`); signals wait for the writer's checkpoints
+    (roa_cli.stop.deferred).
     """
+    from roa_cli import stop
+
     path = os.fspath(path)
     digest, resolved, source = _study_identity(study)
-    exists = os.path.exists(path)
+    fd = _lock(path)
+    f = None
     try:
-        f = h5py.File(path, mode)
-    except OSError as exc:
-        raise StoreError(f"cannot open run file {path}: {exc}") from None
-    try:
-        if exists and "schema" not in f.attrs and len(f.keys()) + len(f.attrs) > 0:
+        fresh = os.fstat(fd).st_size == 0 or mode == "w"
+        if not fresh:
+            _readable(path)
+        try:
+            f = _h5open(path, write=True, create=fresh)
+        except OSError as exc:
+            raise StoreError(f"cannot open run file {path}: {exc}") from None
+        if not fresh and "schema" not in f.attrs:
             raise StoreMismatchError(f"{path} is an HDF5 file but not a roa run file (no "
                                      f"'schema' attribute); refusing to modify it", file=path)
-        if exists and "schema" in f.attrs:
+        if not fresh:
             check_schema(f, path)
             stored = str(f.attrs.get("study_hash", ""))
             if stored != digest:
@@ -79,26 +164,59 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
             g.create_dataset("resolved", data=resolved, dtype=TEXT)
             g.attrs["source_path"] = str(study.source_path or "")
         f.attrs["modified"] = _now()
-        yield f
+        f.attrs["writer"] = _writer_record()
+        f.flush()
+        with stop.deferred():
+            yield f
     finally:
         try:
             writer.drain()      # no background sample write outlives its file
         finally:
-            f.close()
+            try:
+                if f is not None:
+                    try:
+                        if f.id.valid:
+                            f.attrs["writer"] = ""   # closed (check reports a stale one)
+                        f.close()
+                    except Exception as exc:    # a full disk: the last flush stays valid
+                        raise StoreWriteError(f"cannot finish writing {path}: {exc}; it "
+                                              f"keeps what was flushed before") from None
+            finally:
+                os.close(fd)
+
+
+def _readable(path: str) -> None:
+    """A clear StoreError for a file that HDF5 cannot open (truncated, not HDF5)."""
+    if os.path.isdir(path):
+        raise StoreError(f"{path} is a directory, not a run file")
+    try:
+        ok = h5py.is_hdf5(path)
+    except OSError:
+        ok = False
+    if not ok:
+        raise StoreError(f"{path} is not a readable HDF5 file (damaged or truncated, or not "
+                         f"written by roa); `roa check {path}` says more")
 
 
 @contextlib.contextmanager
-def read_run(path: str | os.PathLike) -> Iterator[h5py.File]:
-    """Open a run file read-only, checking that it is one."""
+def read_run(path: str | os.PathLike, not_roa=StoreError) -> Iterator[h5py.File]:
+    """Open a run file read-only, checking that it is one (no lock: a file being written is
+    read as of its last flush). ``not_roa``: the error class for an HDF5 file that is not a
+    roa run file or has another schema."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise StoreError(f"no such run file: {path}")
+    _readable(path)
     try:
-        f = h5py.File(path, "r")
+        f = _h5open(path, write=False, create=False)
     except OSError as exc:
-        raise StoreError(f"{path} is not a readable HDF5 file: {exc}") from None
+        raise StoreError(f"{path} is not a readable HDF5 file (damaged or truncated?): "
+                         f"{exc}") from None
     try:
-        check_schema(f, path)
+        try:
+            check_schema(f, path)
+        except StoreError as exc:
+            raise (exc if not_roa is StoreError else not_roa(str(exc), file=path)) from None
         yield f
     finally:
         f.close()
@@ -109,7 +227,10 @@ def check_schema(f: h5py.File, path: str) -> None:
     if schema is None:
         raise StoreError(f"{path} is not a roa run file (no 'schema' attribute)")
     if str(schema) != SCHEMA_VERSION:
-        raise StoreError(f"{path} has schema {schema!s}; this roa reads {SCHEMA_VERSION}")
+        raise StoreError(f"{path} has schema {schema!s}; this roa reads {SCHEMA_VERSION} "
+                         f"(roa-run/1 stored raw float samples): re-run the commands into a "
+                         f"new file, or read it with the roa version that wrote it "
+                         f"({f.attrs.get('roa_version', '?')!s})")
 
 
 def stored_study(f: h5py.File):

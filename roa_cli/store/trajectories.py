@@ -2,19 +2,22 @@
 
 A trajectory set is a group (``/scan/<family>``, ``/secondary/refine``, ``/test``...) with
 
-- ``traj/*``: one row per trajectory, extendable, chunked and compressed: ``p`` (N, m)
-  family parameters, ``norm`` (N,) ||phi||_X, ``verdict`` (N,) int8 code (names in the
-  attribute ``codes``), ``reason`` (N,) text, ``t_decided`` (N,), ``pass`` (N,), ``ray`` (N,),
-  ``round`` (N,), ``modulus`` (N,), ``steps`` (N,), ``rejected`` (N,), ``n_samples`` (N,);
-- ``samples/x`` (S, n) states and ``samples/r`` (S,) r(t) = ||x_t||_X: a pool of samples
-  written as pieces; ``pieces/{traj, k0, start, count}`` say that pool rows start..start+count
-  are samples k0..k0+count-1 (t = k * output_step) of trajectory ``traj``.
+- ``traj/*``: one row per trajectory, extendable and chunked: ``p`` (N, m) family
+  parameters, ``norm`` (N,) ||phi||_X, ``verdict`` (N,) int8 code (names in the attribute
+  ``codes``), ``reason`` (N,) text, ``t_decided`` (N,), ``pass`` (N,), ``ray`` (N,),
+  ``round`` (N,), ``modulus`` (N,), ``steps`` (N,), ``rejected`` (N,), ``n_samples`` (N,),
+  ``r_min`` / ``k_min`` (N,) min_k r(t_k) over the full-precision samples and its first k;
+- ``samples/<block>``: blocks of encoded samples (roa_cli.store.codec), each written once;
+  ``pieces/{traj, k0, count, block, start, order, head}`` say that rows start.. of block
+  ``block`` decode (with ``order`` and ``head``) to samples k0..k0+count-1
+  (t = k * output_step) of trajectory ``traj``.
 
 The writer is an engine sink (roa_cli.dde.solve.Sink): it buffers each trajectory's samples
-until its verdict (or until the buffer is large) and appends in bulk; ``flush`` at the end of
-every round makes everything decided so far durable. A trajectory's index row is written only
-once it is decided, so an interrupted round leaves a consistent file (orphan pieces of
-undecided trajectories are ignored by the reader).
+until its verdict (or until the buffer is large) and writes them in bulk; ``flush`` at the end
+of every round makes everything decided so far durable. A trajectory's index row is written
+only once it is decided, and a block only once (new blocks, never rewritten), so the file of
+the last flush stays whole on disk until the next one (docs/hdf5-layout.md, Durability);
+orphan pieces of undecided trajectories are ignored by the reader.
 """
 
 from __future__ import annotations
@@ -24,32 +27,37 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
+from roa_cli import stop
 from roa_cli.dde.solve import VERDICTS, Trajectory
+from roa_cli.errors import StoreWriteError
 from roa_cli.jit import jitted
-from roa_cli.store import writer
+from roa_cli.store import codec, writer
 from roa_cli.store.runfile import TEXT
 
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
-_SAMPLE_CHUNK = 1 << 14           # rows per chunk of the (uncompressed) sample pool
+_SAMPLE_CHUNK = 1 << 14           # rows per chunk of a sample block
+GZIP_LEVEL = 1                    # of the sample blocks (docs/hdf5-layout.md, File size)
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 _WRITE_SAMPLES = 1 << 18          # pieces collected before one write of samples/x and samples/r
 _POOL_MIN = 1 << 16               # smallest staging buffer (samples)
 ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
+CODEC = "roa-delta/1"             # roa_cli.store.codec
 #: (key in a pending row, dataset in traj/)
 _ROW_FIELDS = (("norm", "norm"), ("verdict", "verdict"), ("t_decided", "t_decided"),
                ("pass_", "pass"), ("ray", "ray"), ("round", "round"), ("modulus", "modulus"),
-               ("steps", "steps"), ("rejected", "rejected"), ("n_samples", "n_samples"))
+               ("steps", "steps"), ("rejected", "rejected"), ("n_samples", "n_samples"),
+               ("r_min", "r_min"), ("k_min", "k_min"))
 
 
 def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str | None = None,
-                doc: str | None = None, compress: bool = True, chunk: int = _CHUNK):
+                doc: str | None = None, compress: bool = False, chunk: int = _CHUNK):
     """An extendable dataset (an existing one is returned as it is, whatever its filters).
-    ``compress``: gzip level 4 with shuffle (index tables); off for the sample pool, whose
-    float samples gzip shrinks by only 17 % at 65 MB/s (docs/hdf5-layout.md, File size)."""
+    Index tables are not compressed: an append then rewrites a partial chunk in place (same
+    bytes where the file of the last flush has rows), never moves it (Durability)."""
     if name in g:
-        return g[name] if compress else _without_chunk_cache(g, name)
+        return g[name]
     gz = compress and dtype != TEXT
     ds = g.create_dataset(name, shape=(0,) + tuple(shape_tail), maxshape=(None,) + tuple(shape_tail),
                           dtype=dtype, chunks=(chunk,) + tuple(shape_tail),
@@ -59,19 +67,15 @@ def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str |
         ds.attrs["unit"] = unit
     if doc:
         ds.attrs["description"] = doc
-    if compress:
-        return ds
-    del ds                               # closed, so that the next open sets the cache
-    return _without_chunk_cache(g, name)
+    return ds
 
 
-def _without_chunk_cache(g: h5py.Group, name: str) -> h5py.Dataset:
-    """The dataset opened with no chunk cache: the uncompressed sample pool is written in
-    large blocks of whole chunks, and a cached chunk costs one more copy of every sample (20 -
-    50 % of the write time)."""
-    dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
-    dapl.set_chunk_cache(0, 0, 1.0)
-    return h5py.Dataset(h5py.h5d.open(g.id, name.encode(), dapl=dapl))
+def _trim(ds: dict, keys) -> None:
+    """Cut the datasets ``keys`` to their common length (columns of one table)."""
+    n = min(int(ds[k].shape[0]) for k in keys)
+    for k in keys:
+        if ds[k].shape[0] != n:
+            ds[k].resize(n, axis=0)
 
 
 def _append(ds, values, n0: int | None = None) -> int:
@@ -172,6 +176,8 @@ class _Slots:
         self.tids = np.zeros(0, dtype=np.int64)
         self.buffered = np.zeros(0, dtype=np.int64)
         self.spilled = np.zeros(0, dtype=np.int64)
+        self.rmin = np.zeros(0)
+        self.kmin = np.zeros(0, dtype=np.int64)
         self._sorted = np.zeros(0, dtype=np.int64)
         self._order = np.zeros(0, dtype=np.int64)
         self._last = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
@@ -188,6 +194,8 @@ class _Slots:
                                                            add)))
         self.buffered = np.concatenate((self.buffered, np.zeros(add, dtype=np.int64)))
         self.spilled = np.concatenate((self.spilled, np.zeros(add, dtype=np.int64)))
+        self.rmin = np.concatenate((self.rmin, np.full(add, np.inf)))
+        self.kmin = np.concatenate((self.kmin, np.full(add, -1, dtype=np.int64)))
         self._order = np.argsort(self.tids, kind="stable")
         self._sorted = self.tids[self._order]
 
@@ -220,8 +228,9 @@ class TrajectorySet:
     their ``pieces/`` rows are appended at ``flush`` together with the trajectories' rows. All
     of it is numpy on whole chunks, never a Python loop over samples."""
 
-    def __init__(self, group: h5py.Group, n: int, m: int, output_step: float,
-                 float32: bool = False, states=(), params=()):
+    def __init__(self, group: h5py.Group, n: int, m: int, output_step: float, states=(),
+                 params=(), *, atol: float = 1e-8, converged_below: float = 1e-3,
+                 breaks=()):
         self.g = group
         self.n, self.m = n, m
         self.dt = output_step
@@ -231,12 +240,17 @@ class TrajectorySet:
             group.attrs["states"] = list(states)
             group.attrs["params"] = list(params)
             group.attrs["codes"] = list(VERDICTS)
+            group.attrs["codec"] = CODEC
+            group.attrs["quanta"] = np.array(
+                [codec.power_of_two_below(atol)] * n
+                + [codec.power_of_two_below(1e-3 * converged_below)])
+            group.attrs["breaks"] = np.asarray(breaks, dtype=float)
+        self.quanta = np.asarray(group.attrs["quanta"], dtype=float)
+        self.breaks = np.asarray(group.attrs.get("breaks", []), dtype=float)
+        self.breaks = self.breaks[self.breaks > 0]
         t = group.require_group("traj")
-        s = group.require_group("samples")
+        self.samples = group.require_group("samples")
         pc = group.require_group("pieces")
-        sdt = "f4" if float32 else "f8"
-        if "x" in s:
-            sdt = s["x"].dtype
         self.ds = {
             "p": _extendable(t, "p", (m,), doc="family parameters of the initial function"),
             "norm": _extendable(t, "norm", doc="||phi||_X of the initial function", unit="norm"),
@@ -250,16 +264,24 @@ class TrajectorySet:
             "steps": _extendable(t, "steps", dtype="i8", doc="accepted integration steps"),
             "rejected": _extendable(t, "rejected", dtype="i8", doc="rejected integration steps"),
             "n_samples": _extendable(t, "n_samples", dtype="i8", doc="stored samples"),
-            "x": _extendable(s, "x", (n,), dtype=sdt, doc="states x(t_k)", compress=False,
-                             chunk=_SAMPLE_CHUNK),
-            "r": _extendable(s, "r", dtype=sdt, unit="norm", doc="r(t_k) = ||x_{t_k}||_X",
-                             compress=False, chunk=_SAMPLE_CHUNK),
+            "r_min": _extendable(t, "r_min", unit="norm",
+                                 doc="min_k r(t_k) of the full-precision samples (inf: none)"),
+            "k_min": _extendable(t, "k_min", dtype="i8", doc="first k attaining r_min (-1: none)"),
             "pt": _extendable(pc, "traj", dtype="i8", doc="trajectory row"),
             "pk0": _extendable(pc, "k0", dtype="i8", doc="first sample index (t = k0 * dt)"),
-            "pstart": _extendable(pc, "start", dtype="i8", doc="first row in samples/"),
             "pcount": _extendable(pc, "count", dtype="i8", doc="number of samples"),
+            "pblock": _extendable(pc, "block", dtype="i8", doc="block in samples/ (its name)"),
+            "pstart": _extendable(pc, "start", dtype="i8", doc="first row in the block"),
+            "porder": _extendable(pc, "order", dtype="i1",
+                                  doc="difference order d of the codec (-1: raw float64 bits)"),
+            "phead": _extendable(pc, "head", (n + 1, codec.MAX_ORDER), dtype="i8",
+                                 chunk=256, doc="Delta^j Q[0], j < order, per column"),
         }
+        _trim(self.ds, ("p", "norm", "verdict", "reason", "t_decided", "pass", "ray", "round",
+                        "modulus", "steps", "rejected", "n_samples", "r_min", "k_min"))
+        _trim(self.ds, ("pt", "pk0", "pcount", "pblock", "pstart", "porder", "phead"))
         self._len = {key: int(ds.shape[0]) for key, ds in self.ds.items()}
+        self._next_block = 1 + max((int(k) for k in self.samples if k.isdigit()), default=-1)
         self.meta: dict[int, dict] = {}
         self.rows: dict[int, int] = {}       # batch id -> trajectory row (assigned at verdict)
         self.verdict_of: dict[int, str] = {}  # batch id -> verdict, for the scheme's feedback
@@ -277,12 +299,10 @@ class TrajectorySet:
         self._out_r = np.empty(0)
         self._out_len = 0
         self._out_pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # tid, k0, count
-        # the samples/ write in the background writer (roa_cli.store.writer) and the buffers
-        # of the previous one, free again once it has finished
+        # the block write in the background writer (roa_cli.store.writer)
         self._write_job = None
-        self._spare_out = (np.empty((0, n)), np.empty(0))
         # pieces written to samples/ whose pieces/ rows wait for the next flush
-        self._unindexed: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._unindexed: list[tuple] = []
         self._provisional: list[tuple[int, int]] = []  # (pieces row, batch id) without a row yet
         self._index: StoredIndex | None = None        # the traj/ table in memory, see index()
         self.count = self._len["norm"]
@@ -293,6 +313,20 @@ class TrajectorySet:
             if np.any(stale):            # pieces of trajectories an interrupt left undecided
                 vals[stale] = ORPHAN
                 pt[...] = vals
+
+    @classmethod
+    def for_system(cls, group: h5py.Group, system, options, params=()) -> "TrajectorySet":
+        """The set of trajectories of ``system`` under solver ``options`` (SolveOptions): its
+        quanta from atol and converged_below, its breakpoints t = 0 and those propagated by
+        the delays (roa_cli.dde.controller.propagated_breakpoints)."""
+        from roa_cli.dde.controller import propagated_breakpoints
+
+        delays = tuple(float(d) for d in system.delays)
+        breaks = np.concatenate(([0.0], propagated_breakpoints(np.zeros(1), delays,
+                                                               options.t_end)))
+        return cls(group, system.n, len(params), options.output_step, system.states, params,
+                   atol=options.atol, converged_below=options.converged_below,
+                   breaks=breaks[:-1])
 
     def index(self) -> "StoredIndex":
         """The per-trajectory table of every row flushed so far (read_index of the group, read
@@ -314,7 +348,9 @@ class TrajectorySet:
     def chunk(self, ids, k0, counts, x, r):
         """Stage samples k0 .. k0 + counts[i] - 1 of trajectories ``ids`` (x (R, L', n) and
         r (R, L), L' >= L: only the first counts[i] columns are read)."""
+        stop.checkpoint()        # a signal stops here, with every buffer whole
         counts = np.asarray(counts, dtype=np.int64)
+        self._track_minima(ids, k0, counts, r)
         stage = jitted(_stage_loop)
         if (stage is not None and x.dtype == np.float64 and r.dtype == np.float64
                 and x.flags.c_contiguous and r.flags.c_contiguous and counts.size
@@ -359,6 +395,21 @@ class TrajectorySet:
         buf[slots] += c
         self._after_staging(slots[buf[slots] >= _FLUSH_SAMPLES])
 
+    def _track_minima(self, ids, k0: int, counts: np.ndarray, r: np.ndarray) -> None:
+        """min_k r(t_k) and its first k per trajectory, at full precision (NaN as +inf), for
+        the secondary functions (roa_cli.secondary.extract.row_minima)."""
+        if counts.size == 0:
+            return
+        L = r.shape[1]
+        vals = np.where(np.arange(L)[None, :] < counts[:, None], r, np.inf)
+        vals = np.where(np.isnan(vals), np.inf, vals)
+        arg = np.argmin(vals, axis=1)
+        low = vals[np.arange(counts.size), arg]
+        slots = self._slots.lookup(np.asarray(ids))
+        better = low < self._slots.rmin[slots]
+        self._slots.rmin[slots[better]] = low[better]
+        self._slots.kmin[slots[better]] = k0 + arg[better]
+
     def _after_staging(self, full: np.ndarray) -> None:
         """The spill rules after a chunk: trajectories with _FLUSH_SAMPLES buffered samples
         (``full``), then all of them if the pool holds more than _BUDGET_SAMPLES."""
@@ -374,6 +425,9 @@ class TrajectorySet:
         slots = self._slots.lookup(ids)
         n_samples = self._slots.buffered[slots] + self._slots.spilled[slots]
         self._slots.spilled[slots] = 0
+        r_min, k_min = self._slots.rmin[slots].copy(), self._slots.kmin[slots].copy()
+        self._slots.rmin[slots] = np.inf
+        self._slots.kmin[slots] = -1
         first = self.count + len(self.pending_rows)
         for i, tid in enumerate(ids):
             self.verdict_of[tid] = verdicts[i]
@@ -381,7 +435,8 @@ class TrajectorySet:
             meta = self.meta.pop(tid)
             meta.update(verdict=CODES[verdicts[i]], reason=reasons[i],
                         t_decided=float(t_decided[i]), steps=int(steps[i]),
-                        rejected=int(rejected[i]), n_samples=int(n_samples[i]))
+                        rejected=int(rejected[i]), n_samples=int(n_samples[i]),
+                        r_min=float(r_min[i]), k_min=int(k_min[i]))
             self.pending_rows.append(meta)
         self._spill(slots, final=True)
 
@@ -467,34 +522,72 @@ class TrajectorySet:
 
     # ---- writing ---------------------------------------------------------------------------
     def _write_pieces(self) -> None:
-        """Write the gathered pieces' samples, in the background writer; their pieces/ rows
-        follow at the next flush (which waits for the write first)."""
+        """Encode and write the gathered pieces as new blocks, in the background writer; their
+        pieces/ rows follow at the next flush (which waits for the write first)."""
         if not self._out_pieces:
             return
         k = self._out_len
-        start = self._len["x"]
-        self._wait_write()                  # one write at a time; its buffers are free again
-        x, r = self._out_x, self._out_r
-        self._write_job = writer.submit(self._write_samples, x[:k], r[:k], start)
-        self._out_x, self._out_r = self._spare_out
-        self._spare_out = (x, r)
-        self._len["x"] = self._len["r"] = start + k
+        self._wait_write()                  # one write at a time
+        x, r = self._out_x[:k].copy(), self._out_r[:k].copy()
         tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
-        starts = start + np.cumsum(counts) - counts
-        self._unindexed.append((tids, k0, starts, counts))
+        first = self._next_block
+        self._next_block += len(codec.WIDTHS)
+        self._write_job = writer.submit(self._write_blocks, x, r, counts.copy(), k0.copy(),
+                                        first)
+        self._unindexed.append((tids, k0, counts, self._write_job))
         self._out_pieces = []
         self._out_len = 0
 
-    def _write_samples(self, x: np.ndarray, r: np.ndarray, start: int) -> None:
-        """(In the writer thread.) samples/x and samples/r from row ``start``."""
-        _append(self.ds["x"], x, start)
-        _append(self.ds["r"], r, start)
+    def _write_blocks(self, x: np.ndarray, r: np.ndarray, counts: np.ndarray, k0s: np.ndarray,
+                      first: int):
+        """(In the writer thread.) Encode the pieces (roa_cli.store.codec), each cut after
+        the samples on or just before a breakpoint (a kink in x makes its differences
+        large), and write the residuals as one new block per width class, blocks ``first`` +
+        class. Returns the stored pieces' (parent, k0, count, block, start, order, head):
+        ``parent`` the index of the gathered piece each comes from."""
+        cut_k = np.floor(self.breaks / self.dt + 1e-9).astype(np.int64)
+        out = [[] for _ in range(7)]
+        parts: dict[int, list[np.ndarray]] = {}
+        filled: dict[int, int] = {}
+        at = 0
+        for i in range(counts.size):
+            c, k0 = int(counts[i]), int(k0s[i])
+            inner = cut_k[(cut_k >= k0) & (cut_k < k0 + c - 1)] + 1 - k0
+            for a, b in zip(np.concatenate(([0], inner)), np.concatenate((inner, [c]))):
+                a, b = int(a), int(b)
+                v = np.column_stack((x[at + a:at + b], r[at + a:at + b]))
+                d, head, res = codec.encode(v, self.quanta)
+                w = codec.width_class(res, d)
+                start = filled.get(w, 0)
+                filled[w] = start + res.shape[0]
+                parts.setdefault(w, []).append(res)
+                for lst, val in zip(out, (i, k0 + a, b - a, first + w, start, d, head)):
+                    lst.append(val)
+            at += c
+        for w, chunks in parts.items():
+            data = np.concatenate(chunks).astype(codec.WIDTHS[w])
+            opts = {}
+            if data.shape[0]:
+                opts = dict(chunks=(min(len(data), _SAMPLE_CHUNK), self.n + 1),
+                            compression="gzip", compression_opts=GZIP_LEVEL,
+                            shuffle=data.dtype.itemsize > 1)
+            ds = self.samples.create_dataset(f"{first + w:06d}", data=data, **opts)
+            ds.attrs["description"] = "zig-zag residuals of the sample codec (pieces/)"
+        dtypes = (np.int64, np.int64, np.int64, np.int64, np.int64, np.int8, np.int64)
+        res = [np.array(v, dtype=t) for v, t in zip(out[:6], dtypes)]
+        heads = (np.stack(out[6]) if out[6]
+                 else np.zeros((0, self.n + 1, codec.MAX_ORDER), dtype=np.int64))
+        return (*res, heads)
 
     def _wait_write(self) -> None:
         """Wait for this set's write in the background writer; its error is raised here."""
         job, self._write_job = self._write_job, None
         if job is not None:
-            job.result()
+            try:
+                job.result()
+            except OSError as exc:
+                raise StoreWriteError(f"cannot write samples to {self.g.file.filename}: {exc}; "
+                                      f"the file keeps what was flushed before") from None
 
     def _append_ds(self, key: str, values) -> int:
         n0 = _append(self.ds[key], values, self._len[key])
@@ -503,7 +596,15 @@ class TrajectorySet:
 
     def flush(self, durable: bool = True) -> None:
         """Write everything decided so far (call at the end of each round); ``durable``
-        also flushes the HDF5 file to disk."""
+        also flushes the HDF5 file to disk. A failed write (a full disk) is a
+        StoreWriteError."""
+        try:
+            self._flush(durable)
+        except OSError as exc:
+            raise StoreWriteError(f"cannot write {self.g.file.filename}: {exc}; the file "
+                                  f"keeps what was flushed before") from None
+
+    def _flush(self, durable: bool) -> None:
         self._write_pieces()
         self._wait_write()      # pieces/ rows only for samples that are in the file
         if self.pending_rows:
@@ -520,15 +621,23 @@ class TrajectorySet:
             # a piece points at its row only once that row is in the file; pieces of
             # trajectories not yet decided carry the provisional id -1 - batch id until then,
             # so an interrupt leaves no piece pointing at a row that a later append would reuse
-            tids, k0, starts, counts = (np.concatenate(v) for v in zip(*self._unindexed))
+            done = []
+            for t, _, _, job in self._unindexed:
+                parent, *rest = job.result()
+                done.append((t[parent], *rest))
+            tids, k0, counts, blocks, starts, orders, heads = (np.concatenate(v)
+                                                               for v in zip(*done))
             self._unindexed = []
             trajs = np.array([self.rows.get(int(t), self.count) for t in tids], dtype=np.int64)
             late = trajs >= self.count
             trajs[late] = -1 - tids[late]
             at = self._append_ds("pt", trajs)
             self._append_ds("pk0", k0)
-            self._append_ds("pstart", starts)
             self._append_ds("pcount", counts)
+            self._append_ds("pblock", blocks)
+            self._append_ds("pstart", starts)
+            self._append_ds("porder", orders)
+            self._append_ds("phead", heads)
             self._provisional.extend(zip((at + np.flatnonzero(late)).tolist(),
                                          tids[late].tolist()))
         # pieces written early under a provisional (negative) id: point them at their rows
@@ -584,6 +693,8 @@ class StoredIndex:
     modulus: np.ndarray
     steps: np.ndarray
     rejected: np.ndarray
+    r_min: np.ndarray
+    k_min: np.ndarray
 
     def __len__(self) -> int:
         return self.norm.size
@@ -598,43 +709,95 @@ def read_index(group: h5py.Group) -> StoredIndex:
     return StoredIndex(p=t["p"][...], norm=t["norm"][...], verdict=verdict, reason=reason,
                        t_decided=t["t_decided"][...], pass_=t["pass"][...], ray=t["ray"][...],
                        round=t["round"][...], modulus=t["modulus"][...], steps=t["steps"][...],
-                       rejected=t["rejected"][...])
+                       rejected=t["rejected"][...], r_min=t["r_min"][...],
+                       k_min=t["k_min"][...])
 
 
 class SampleReader:
-    """Reads the samples of single trajectories without loading the pool."""
+    """Reads (decodes) the samples of single trajectories without loading the pool, and
+    evaluates a stored trajectory at any t (:meth:`at`)."""
 
     def __init__(self, group: h5py.Group):
         self.g = group
         pc = group["pieces"]
         self.traj = pc["traj"][...]
         self.k0 = pc["k0"][...]
-        self.start = pc["start"][...]
         self.count = pc["count"][...]
+        self.block = pc["block"][...]
+        self.start = pc["start"][...]
+        self.order = pc["order"][...]
+        self.head = pc["head"]
         self.dt = float(group.attrs["output_step"])
+        self.quanta = np.asarray(group.attrs["quanta"], dtype=float)
+        self.breaks = np.asarray(group.attrs.get("breaks", []), dtype=float)
+        self.n = self.quanta.size - 1
         order = np.lexsort((self.k0, self.traj))
-        self.order = order
+        self.sorted_order = order
         self.sorted_traj = self.traj[order]
+
+    def columns(self, j: int) -> np.ndarray:
+        """The decoded columns (count, n + 1) of piece ``j``: x then r."""
+        d = int(self.order[j])
+        rows = int(self.count[j]) - max(d, 0)
+        a = int(self.start[j])
+        res = self.g["samples"][f"{int(self.block[j]):06d}"][a:a + rows]
+        return codec.decode(d, self.head[j], res, self.quanta)
 
     def samples(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t (N,), x (N, n), r (N,)) of trajectory ``row``."""
         lo = np.searchsorted(self.sorted_traj, row, side="left")
         hi = np.searchsorted(self.sorted_traj, row, side="right")
-        idx = self.order[lo:hi]
-        xs, rs, ks = [], [], []
-        for j in idx:
-            a, c = int(self.start[j]), int(self.count[j])
-            xs.append(self.g["samples/x"][a:a + c])
-            rs.append(self.g["samples/r"][a:a + c])
-            ks.append(int(self.k0[j]) + np.arange(c))
-        if not xs:
-            n = self.g["samples/x"].shape[1]
-            return np.zeros(0), np.zeros((0, n)), np.zeros(0)
-        k = np.concatenate(ks)
-        return k * self.dt, np.concatenate(xs).astype(float), np.concatenate(rs).astype(float)
+        idx = self.sorted_order[lo:hi]
+        if idx.size == 0:
+            return np.zeros(0), np.zeros((0, self.n)), np.zeros(0)
+        v = np.concatenate([self.columns(int(j)) for j in idx])
+        k = np.concatenate([int(self.k0[j]) + np.arange(int(self.count[j])) for j in idx])
+        return k * self.dt, v[:, :self.n], v[:, self.n]
+
+    def at(self, row: int, t) -> np.ndarray:
+        """x(t) (len(t), n) of trajectory ``row`` at any times in its stored range: the
+        degree-5 polynomial through the 6 nearest samples that lie between the same two
+        breakpoints (``breaks``: where x loses smoothness, e.g. t = 0, tau, 2 tau, ...), so
+        the interpolation error is that of a smooth function, O(output_step^6)."""
+        ts, x, _ = self.samples(row)
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if ts.size == 0:
+            raise ValueError(f"trajectory {row} has no stored samples")
+        if np.any((t < ts[0] - 1e-12) | (t > ts[-1] + 1e-12)):
+            raise ValueError(f"t outside the stored range [{ts[0]}, {ts[-1]}] of trajectory "
+                             f"{row}")
+        return evaluate(ts, x, t, self.breaks)
 
     def trajectory(self, index: StoredIndex, row: int) -> Trajectory:
         t, x, r = self.samples(row)
         return Trajectory(row, t, x, r, str(index.verdict[row]), float(index.t_decided[row]),
                           str(index.reason[row]), int(index.steps[row]),
                           int(index.rejected[row]))
+
+
+def evaluate(ts: np.ndarray, x: np.ndarray, t: np.ndarray, breaks=(), points: int = 6):
+    """x at times t from samples (ts, x) on a uniform grid: Lagrange interpolation through
+    ``points`` consecutive samples inside the smooth stretch (between breakpoints) of each t."""
+    N = ts.size
+    h = (ts[-1] - ts[0]) / (N - 1) if N > 1 else 1.0
+    cuts = np.unique(np.concatenate(([ts[0]], np.asarray(breaks, dtype=float), [ts[-1]])))
+    cuts = cuts[(cuts >= ts[0]) & (cuts <= ts[-1])]
+    out = np.empty((t.size, x.shape[1]))
+    for i, ti in enumerate(t):
+        s = min(max(np.searchsorted(cuts, ti, side="right") - 1, 0), max(cuts.size - 2, 0))
+        lo_t, hi_t = cuts[s], cuts[min(s + 1, cuts.size - 1)]
+        lo = int(np.ceil((lo_t - ts[0]) / h - 1e-9))
+        hi = int(np.floor((hi_t - ts[0]) / h + 1e-9))
+        if hi - lo + 1 < points:           # a short stretch: use what it has
+            lo, hi = max(0, lo), min(N - 1, hi)
+        p = min(points, hi - lo + 1)
+        k = int(np.floor((ti - ts[0]) / h + 1e-12))          # ti in [ts[k], ts[k + 1]]
+        c = int(np.clip(k - (p // 2 - 1), lo, hi - p + 1))
+        nodes = ts[c:c + p]
+        w = np.ones(p)
+        for a in range(p):
+            for b in range(p):
+                if a != b:
+                    w[a] *= (ti - nodes[b]) / (nodes[a] - nodes[b])
+        out[i] = w @ x[c:c + p]
+    return out

@@ -119,8 +119,7 @@ def march_reading(f, family: str, nrays: int) -> np.ndarray:
 @pytest.fixture(scope="module")
 def eight(tmp_path_factory):
     path = tmp_path_factory.mktemp("swing8") / "swing8.h5"
-    res = run_scan(load_study(SWING), path, families=["constant", "cos"], rays=8,
-                   float32=True)
+    res = run_scan(load_study(SWING), path, families=["constant", "cos"], rays=8)
     with h5py.File(path, "r") as f:
         rays = {fam: rays_of(f, fam) for fam in ("constant", "cos")}
         march = {fam: march_reading(f, fam, 8) for fam in ("constant", "cos")}
@@ -172,7 +171,7 @@ def full(tmp_path_factory):
     res = None
     if not path:
         path = tmp_path_factory.mktemp("swing72") / "swing72.h5"
-        res = run_scan(load_study(SWING), path, families=FOUR, float32=True)
+        res = run_scan(load_study(SWING), path, families=FOUR)
     with h5py.File(path, "r") as f:
         R = {fam: float(f["scan"][fam].attrs["R_hat"]) for fam in FOUR}
         rays = {fam: rays_of(f, fam) for fam in FOUR}
@@ -234,8 +233,7 @@ def test_full_scan_argmin_confirmed_by_an_independent_method_of_steps(full):
 def test_grid_101_of_the_constant_family(tmp_path, full):
     _, R, _, _, _ = full
     path = tmp_path / "grid.h5"
-    res = run_scan(load_study(SWING), path, families=["constant"], scheme="grid",
-                   float32=True)
+    res = run_scan(load_study(SWING), path, families=["constant"], scheme="grid")
     assert res.trajectories == 101 * 101
     with h5py.File(path, "r") as f:
         idx = read_index(f["scan"]["constant"])

@@ -54,11 +54,12 @@ def test_every_trajectory_is_stored_with_its_verdict(scanned):
                 t, x, r = rd.samples(row)
                 assert t[0] == 0.0 and x.shape == (t.size, 1)
                 assert t[-1] <= idx.t_decided[row] + 1e-12
-                assert r[0] == pytest.approx(idx.norm[row])
+                q = g.attrs["quanta"][-1]        # r is stored on a grid of quanta[-1]
+                assert abs(r[0] - idx.norm[row]) <= q / 2 + 1e-12
             assert "first_nonconvergent" in g["rays/pass0"]
         assert total == res.trajectories
         assert f["scan"].attrs["rounds_completed"] == res.rounds
-        assert f.attrs["schema"] == "roa-run/1"
+        assert f.attrs["schema"] == "roa-run/2"
         assert "x(t - tau)" in f["study/source"][()].decode()
 
 
@@ -92,7 +93,7 @@ def test_interrupt_keeps_finished_rounds(scalar, tmp_path):
         for fam in ("constant", "jump"):
             idx = read_index(f["scan"][fam])
             assert len(idx) >= 1
-            assert np.all(idx.round < done)
+            assert np.all(idx.round <= done)    # the stopped round: what it decided
 
 
 def test_grid_scheme(scalar, tmp_path):

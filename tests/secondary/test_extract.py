@@ -31,16 +31,21 @@ def _brute_force(group, rows):
     return np.array(r_min), np.array(k_min)
 
 
-@pytest.mark.parametrize("block", [7, 1 << 20])
-def test_row_minima_equal_a_brute_force_scan_of_each_trajectory(scanned_file, block):
+def test_row_minima_agree_with_a_brute_force_scan_of_each_trajectory(scanned_file):
+    """The minima kept at full precision during the scan against the stored r(t_k), which
+    is quantised to quanta[-1] (error at most half of it)."""
     with h5py.File(scanned_file, "r") as f:
         for name in FAMILIES:
             g = f["scan"][name]
+            q = float(g.attrs["quanta"][-1])
             rows = np.arange(len(read_index(g)))[::-1]          # any order
-            r_min, k_min = row_minima(g, rows, block=block)
+            r_min, k_min = row_minima(g, rows)
             want_r, want_k = _brute_force(g, rows)
-            assert np.array_equal(r_min, want_r)
-            assert np.array_equal(k_min, want_k)
+            assert np.all(np.abs(r_min - want_r) <= q / 2)
+            reader = SampleReader(g)
+            for row, k, rm in zip(rows, k_min, r_min):
+                _, _, r = reader.samples(int(row))
+                assert abs(r[k] - rm) <= q / 2
 
 
 def test_row_minima_combine_pieces_and_take_the_first_minimum(tmp_path, monkeypatch):
@@ -71,11 +76,10 @@ def test_row_minima_combine_pieces_and_take_the_first_minimum(tmp_path, monkeypa
         ts.flush()
         g = f["s"]
         assert (g["pieces/traj"][...] == 0).sum() >= 2      # really in several pieces
-        r_min, k_min = row_minima(g, [2, 0, 1, 7], block=5)
+        r_min, k_min = row_minima(g, [2, 0, 1])
     assert r_min[1] == 1.5 and k_min[1] == 5                # first of three equal minima
     assert r_min[2] == 0.25 and k_min[2] == 2               # NaN counts as +inf
     assert r_min[0] == np.inf and k_min[0] == -1            # no samples
-    assert r_min[3] == np.inf and k_min[3] == -1            # no such row
 
 
 # ---- the delay-free limit: the known answer --------------------------------------------------
@@ -240,5 +244,7 @@ def test_a_trajectory_in_memory_gives_the_same_minimum_as_the_stored_one(seconda
     seg = trajectory_minimum(traj, table, ctx.delays, ctx.options.output_step, ctx.norm)
     assert seg.t_min == best.t_min
     assert seg.r_sampled == pytest.approx(best.segment.r_sampled, rel=1e-12)
-    assert seg.norm == pytest.approx(best.norm, rel=1e-12)
-    assert np.allclose(seg.table.values, best.segment.table.values, rtol=1e-12, atol=0)
+    with h5py.File(path, "r") as f:         # stored samples: on the codec's grid
+        q = float(f["scan/jump"].attrs["quanta"][0])
+    assert seg.norm == pytest.approx(best.norm, abs=q)
+    assert np.allclose(seg.table.values, best.segment.table.values, rtol=0, atol=q)

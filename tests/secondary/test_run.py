@@ -45,7 +45,8 @@ def test_secondary_group_holds_bounds_segments_curves_and_rows(secondary_file):
             assert np.array_equal(g["curve/t"][...], t)
             assert np.array_equal(g["curve/r"][...], r)
             k = int(round(fj["t_min"] / 0.05))
-            assert r[k] == np.min(r) == g.attrs["r_sampled"]
+            q = f["scan"][name].attrs["quanta"][-1]     # stored r: on the codec's grid
+            assert r[k] == np.min(r) and abs(r[k] - g.attrs["r_sampled"]) <= q / 2
             seg = g["segment"]
             assert seg["theta"][0] == -1.0 and seg["theta"][-1] == 0.0
             assert seg["values"].shape == (seg["theta"].shape[0], 1)

@@ -98,7 +98,7 @@ def test_every_family_unverified_gives_no_bound(run_copy):
         v = g["traj/verdict"][...]
         v[fake] = CODES["escaped"]
         g["traj/verdict"][...] = v
-        r_fake = float(np.min(SampleReader(g).samples(fake)[2]))
+        r_fake = float(g["traj/r_min"][fake])
     res = run_secondary(run_copy, families=["constant"], candidates=1, backend="numpy")
     out = res.to_json()
     assert out["R_hat_T"] is None and out["verified"] is False

@@ -157,8 +157,9 @@ def test_every_trajectory_reads_back_as_delivered(tmp_path, monkeypatch, limits,
         for tid, tr in ref.items():
             row = rows[tid]
             t, x, r = rd.samples(row)
-            np.testing.assert_array_equal(x, tr.x)
-            np.testing.assert_array_equal(r, tr.r)
+            q = g.attrs["quanta"]           # the codec's grid: error at most half a quantum
+            assert np.all(np.abs(x - tr.x) <= q[:-1] / 2)
+            assert np.all(np.abs(r - tr.r) <= q[-1] / 2)
             np.testing.assert_array_equal(t, tr.t)
             assert (idx.verdict[row], idx.reason[row], idx.t_decided[row], idx.steps[row],
                     idx.rejected[row]) == (tr.verdict, tr.reason, tr.t_decided, tr.steps,
@@ -189,7 +190,7 @@ def test_in_memory_index_is_the_file_index(tmp_path):
                 ts.flush(durable=False)
                 mem, disk = ts.index(), read_index(g)
                 for name in ("p", "norm", "verdict", "reason", "t_decided", "pass_", "ray",
-                             "round", "modulus", "steps", "rejected"):
+                             "round", "modulus", "steps", "rejected", "r_min", "k_min"):
                     a, b_ = getattr(mem, name), getattr(disk, name)
                     assert a.dtype == b_.dtype
                     np.testing.assert_array_equal(a, b_)

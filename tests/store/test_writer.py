@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import roa_cli.store.trajectories as T
+from roa_cli.errors import StoreWriteError
 from roa_cli.store import writer
 from roa_cli.store.runfile import open_run
 from roa_cli.store.trajectories import SampleReader, TrajectorySet, read_index
@@ -57,15 +58,15 @@ def test_a_failed_background_write_raises_at_flush_and_indexes_nothing(tmp_path,
     monkeypatch.setattr(T, "_WRITE_SAMPLES", 1)
     calls = []
 
-    def broken(self, x, r, start):
+    def broken(self, x, r, counts, k0s, first):
         calls.append(threading.current_thread().name)
         raise OSError("disk full (simulated)")
 
-    monkeypatch.setattr(TrajectorySet, "_write_samples", broken)
+    monkeypatch.setattr(TrajectorySet, "_write_blocks", broken)
     with h5py.File(tmp_path / "t.h5", "w") as f:
         ts = TrajectorySet(f.create_group("set"), n=2, m=1, output_step=1.0)
         _one_trajectory(ts, 0, 4, 1.0)       # its write is submitted here, fails in the thread
-        with pytest.raises(OSError, match="disk full"):
+        with pytest.raises(StoreWriteError, match="disk full"):
             ts.flush()
         assert f["set/pieces/traj"].shape[0] == 0      # no piece points at missing samples
     assert calls and calls[0].startswith("roa-writer")

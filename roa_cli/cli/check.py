@@ -1,0 +1,50 @@
+"""``roa check RUN.h5 [--json] [--quick]``: verify a run file's integrity and say what it
+holds (roa_cli.store.check). Exit code 0 whole, 1 damaged or unreadable."""
+
+from __future__ import annotations
+
+import click
+
+from roa_cli.cli.errors import emit_json, handle_errors
+from roa_cli.cli.options import json_option, run_argument, verbose_option
+
+
+@click.command()
+@run_argument
+@click.option("--quick", is_flag=True, help="Do not decode the samples (tables and links only).")
+@json_option
+@verbose_option
+@handle_errors
+def check(run, quick, as_json):
+    """Verify RUN.h5 (tables, pieces, blocks, every sample decodes) and say what it holds."""
+    import os
+
+    from roa_cli.errors import InputError, StoreError
+    from roa_cli.store.check import check_file
+
+    if not os.path.exists(run):
+        raise InputError("no such run file", file=run)
+    out = check_file(run, decode=not quick)
+    if as_json:
+        emit_json(out)
+    else:
+        click.echo(f"{run}: {out['schema']}, study '{out['study']}', {out['bytes'] / 1e6:.1f} MB"
+                   f" ({out['other_bytes'] / 1e6:.2f} MB besides datasets: metadata and "
+                   f"free space)")
+        if out["being_written"]:
+            click.echo("being written now by another roa run: this is its last flush")
+        elif not out["closed_cleanly"]:
+            click.echo(f"not closed by its last writer ({out['last_writer']}): it holds what "
+                       f"that run flushed")
+        click.echo(f"groups: {', '.join(out['groups']) or 'none'}")
+        for name, s in out["trajectory_sets"].items():
+            v = ", ".join(f"{k} {n}" for k, n in s["verdicts"].items())
+            click.echo(f"  {name}: {s['trajectories']} trajectories ({v}), {s['samples']} "
+                       f"samples in {s['blocks']} blocks, {s['stored_bytes'] / 1e6:.1f} MB"
+                       + (f"; {s['orphan_pieces']} orphan pieces ({s['orphan_samples']} "
+                          f"samples of undecided trajectories)" if s["orphan_pieces"] else ""))
+        for p in out["problems"]:
+            click.echo(f"problem: {p}", err=True)
+        click.echo("ok" if out["ok"] else f"DAMAGED: {len(out['problems'])} problems")
+    if not out["ok"]:
+        raise StoreError(f"{run} is damaged ({len(out['problems'])} problems; see above)")

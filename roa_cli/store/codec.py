@@ -1,0 +1,90 @@
+"""The sample codec of trajectory sets (docs/hdf5-layout.md, Samples): lossless on a grid of
+the solver's tolerance, small for smooth trajectories.
+
+A piece holds samples k0 .. k0 + c - 1 of one trajectory: the states x (c, n) and r (c,) as
+columns v (c, n + 1). Each column j is quantised, Q = rint(v / q_j) with q_j a power of two
+(``quanta``: the largest one <= the solver's atol for the states, <= 1e-3 converged_below
+for r: r(t) is kept at the resolution its uses need, its minimum exactly in ``traj/``), so
+Q * q_j is exact and |Q q_j - v| <= q_j / 2. The stored residual is the d-th difference
+Delta^d Q (d = the piece's ``order``, 0..5, the one with the fewest bits), zig-zag mapped to
+unsigned integers (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...); the d heads Delta^j Q[0],
+j < d, go to the piece's row. Decoding sums back d times, in integers: bit for bit the
+quantised values. A piece with a non-finite value or |v / q| >= 2^50 is stored raw
+(``order`` -1: the float64 bits). Smooth samples have small high differences, so the
+residuals take a few bits each and gzip packs them (the width class u1/u2/u4/u8 of the
+block holding them is the smallest that fits).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MAX_ORDER = 5
+RAW = -1
+_LIMIT = float(2 ** 50)
+WIDTHS = (np.uint8, np.uint16, np.uint32, np.uint64)
+
+
+def power_of_two_below(value: float) -> float:
+    """The largest power of two <= value (value > 0)."""
+    return 2.0 ** math.floor(math.log2(value))
+
+
+def encode(v: np.ndarray, q: np.ndarray):
+    """(order, heads (n+1, MAX_ORDER) int64, residual (c - max(order, 0), n+1) uint64)."""
+    c = v.shape[0]
+    heads = np.zeros((v.shape[1], MAX_ORDER), dtype=np.int64)
+    with np.errstate(all="ignore"):
+        s = v / q
+    if c == 0:
+        return 0, heads, np.zeros((0, v.shape[1]), dtype=np.uint64)
+    if not np.all(np.isfinite(s)) or np.max(np.abs(s)) >= _LIMIT:
+        return RAW, heads, np.ascontiguousarray(v, dtype=np.float64).view(np.uint64)
+    D = np.rint(s).astype(np.int64)
+    best_d, best_cost, best = 0, _bits(D), D
+    firsts = []
+    for d in range(1, min(MAX_ORDER, c - 1) + 1):
+        firsts.append(D[0].copy())
+        D = np.diff(D, axis=0)
+        cost = _bits(D)
+        if cost < best_cost:
+            best_d, best_cost, best = d, cost, D
+    for j in range(best_d):
+        heads[:, j] = firsts[j]
+    return best_d, heads, _zigzag(best)
+
+
+def decode(order: int, heads: np.ndarray, residual: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The columns v (c, n+1) of a piece (exactly the quantised values Q * q)."""
+    residual = np.asarray(residual)
+    if order == RAW:
+        return np.ascontiguousarray(residual.astype(np.uint64)).view(np.float64)
+    D = _unzigzag(residual.astype(np.uint64))
+    for j in range(order - 1, -1, -1):
+        D = np.concatenate((heads[None, :, j], heads[None, :, j] + np.cumsum(D, axis=0)))
+    return D * q
+
+
+def width_class(residual: np.ndarray, order: int) -> int:
+    """Index into WIDTHS of the narrowest unsigned type holding ``residual``."""
+    if order == RAW or residual.size == 0:
+        return 3 if order == RAW else 0
+    top = int(residual.max())
+    for i, w in enumerate(WIDTHS):
+        if top <= np.iinfo(w).max:
+            return i
+    return 3
+
+
+def _bits(D: np.ndarray) -> float:
+    return float(np.log2(np.abs(D.astype(np.float64)) + 1.0).sum())
+
+
+def _zigzag(D: np.ndarray) -> np.ndarray:
+    return ((D << 1) ^ (D >> 63)).view(np.uint64)
+
+
+def _unzigzag(u: np.ndarray) -> np.ndarray:
+    return ((u >> np.uint64(1)).view(np.int64)) ^ (-(u & np.uint64(1)).view(np.int64))

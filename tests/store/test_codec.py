@@ -1,0 +1,77 @@
+"""The sample codec and the reader: exact on the tolerance grid, and any t within tolerance."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import h5py
+import numpy as np
+import pytest
+
+from roa_cli.store import codec
+from roa_cli.store.trajectories import SampleReader, TrajectorySet
+
+
+@pytest.mark.parametrize("c", [0, 1, 2, 3, 6, 7, 500])
+def test_decode_gives_the_quantised_values_bit_for_bit(c):
+    rng = np.random.default_rng(c)
+    t = np.arange(c) * 0.05
+    v = np.column_stack((np.sin(1.3 * t), 3 * np.cos(0.7 * t) + rng.normal(0, 1e-6, c),
+                         np.abs(np.sin(t))))
+    q = np.array([2.0 ** -27, 2.0 ** -27, 2.0 ** -20])
+    d, head, res = codec.encode(v, q)
+    back = codec.decode(d, head, res.astype(codec.WIDTHS[codec.width_class(res, d)]), q)
+    assert np.array_equal(back, np.rint(v / q) * q)
+    assert np.all(np.abs(back - v) <= q / 2)
+    assert res.shape[0] == c - max(d, 0)
+
+
+def test_non_finite_or_huge_pieces_are_stored_raw():
+    q = np.array([2.0 ** -27, 2.0 ** -20])
+    for bad in (np.nan, np.inf, 1e12):
+        v = np.array([[1.0, 0.5], [bad, 0.25], [3.0, 0.125]])
+        d, head, res = codec.encode(v, q)
+        assert d == codec.RAW
+        assert np.array_equal(codec.decode(d, head, res, q), v, equal_nan=True)
+
+
+def test_zigzag_round_trip_of_extremes():
+    D = np.array([0, -1, 1, -2, 2, 2 ** 62, -(2 ** 62)], dtype=np.int64)
+    u = codec._zigzag(D)
+    assert list(u[:5]) == [0, 1, 2, 3, 4]
+    assert np.array_equal(codec._unzigzag(u), D)
+
+
+def test_a_stored_trajectory_at_any_t_is_within_the_solver_tolerance(tmp_path):
+    """The swing equation (ex:swingEq) over three delays (breakpoints t = 0, tau, 2 tau):
+    the stored trajectory (output_step 0.05, encoded) evaluated on a 0.001 grid against the
+    engine's own samples on that grid: |error| <= atol + rtol |x| everywhere."""
+    from roa_cli.dde.solve import SolveOptions, integrate
+    from roa_cli.families import make_family
+    from roa_cli.norms import make_norm
+    from roa_cli.study.load import load_study
+    from roa_cli.system import compile_system
+
+    st = load_study("studies/swing.yaml")
+    system = compile_system(st.system)
+    norm = make_norm(st.norm, st.system.states, system.tau_max)
+    fam = make_family(next(f for f in st.families if f.name == "cos"), system)
+    table = fam.table(np.array([[0.3, -0.4]]))
+    base = SolveOptions.from_spec(st.solver, t_end=60.0, converged_below=1e-9)
+    with h5py.File(tmp_path / "t.h5", "w") as f:
+        ts = TrajectorySet.for_system(f.create_group("set"), system, base, fam.params)
+        ts.expect([0], [[0.3, -0.4]], [1.0], [0], [0], [0], [0.5])
+        integrate(system, table, base, norm, sink=ts, ids=np.array([0]), backend="numpy")
+        ts.flush()
+        rd = SampleReader(f["set"])
+        t_store, x_store, _ = rd.samples(0)
+        fine_opts = dataclasses.replace(base, output_step=0.001)
+        fine = integrate(system, table, fine_opts, norm, backend="numpy")[0]
+        tf = fine.t[fine.t <= t_store[-1]]
+        xf = fine.x[:tf.size]
+        got = rd.at(0, tf)
+    tol = base.atol + base.rtol * np.abs(xf)
+    ratio = np.max(np.abs(got - xf) / tol)
+    print("max error / tolerance", ratio)
+    assert ratio < 1.0
+    assert 0.0 in rd.breaks and 20.0 in rd.breaks and 40.0 in rd.breaks
