@@ -50,7 +50,6 @@ NON_CONVERGENT = ("diverged", "escaped")
 #: name -> (what, {study line: replacement line}, extra roa scan arguments)
 EXPERIMENTS: dict[str, tuple[str, dict, list]] = {
     "full": ("the study's settings: 72 rays, step 0.05, t_end 2000, delta_num 1e-3", {}, []),
-    "full64": ("as full, float64 samples (file size; identical numbers)", {}, ["--no32"]),
     "rays36": ("36 rays", {}, ["--rays", "36"]),
     "rays144": ("144 rays", {}, ["--rays", "144"]),
     "step0025": ("march step 0.025", {"  step: 0.05": "  step: 0.025"}, []),
@@ -95,10 +94,8 @@ def derived_study(replace: dict, where: Path) -> Path:
 
 def command(name: str, study: Path, out: Path) -> list[str]:
     _, _, extra = EXPERIMENTS[name]
-    args = [a for a in extra if a != "--no32"]
-    fams = [] if "--families" in args else ["--families", FAMILIES]
-    f32 = [] if "--no32" in extra else ["--float32"]
-    return [ROA, "scan", str(study), "-o", str(out), *fams, *args, *f32, "--json", "--quiet"]
+    fams = [] if "--families" in extra else ["--families", FAMILIES]
+    return [ROA, "scan", str(study), "-o", str(out), *fams, *extra, "--json", "--quiet"]
 
 
 def timed(cmd: list[str]) -> tuple[int, str, str, dict]:
@@ -322,7 +319,7 @@ def tend_check(t_ends=(500.0, 1000.0)) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for T in (*t_ends, 2000.0):
             path = Path(tmp) / f"t{int(T)}.h5"
-            run_scan(st, path, families=["constant", "cos"], rays=8, float32=True,
+            run_scan(st, path, families=["constant", "cos"], rays=8,
                      solver_overrides={"t_end": T})
             with h5py.File(path, "r") as f:
                 res[T] = {fam: read_index(f["scan"][fam]) for fam in ("constant", "cos")}

@@ -1,7 +1,6 @@
 """W2 - W5 of issue 8: whole `roa` commands, each in its own process, timed from outside.
 
     W2  roa scan studies/swing.yaml --families constant,jump,cos,sin        (72 rays, t_end 2000)
-        (W2-f32: the same with --float32 samples: half the bytes written)
     W3  roa scan studies/swing.yaml --families constant --scheme grid
             --grid p1=-1.5:1.5:N --grid p2=-1.5:1.5:N                      (N = 201; 101 quick)
     W4  roa scan studies/scalar_tau5.yaml (its four families, star scan)
@@ -34,7 +33,7 @@ ROA = str(Path(sys.executable).with_name("roa"))
 SWING = ROOT / "studies" / "swing.yaml"
 SCALAR = ROOT / "studies" / "scalar_tau5.yaml"
 
-TARGETS = {"W2": 60.0, "W2-f32": 60.0, "W3": 300.0, "W3-101": None, "W5": 120.0, "W4": None}
+TARGETS = {"W2": 60.0, "W3": 300.0, "W3-101": None, "W5": 120.0, "W4": None}
 RSS_TARGET_MB = 2048.0
 
 
@@ -52,11 +51,9 @@ def derived(study: Path, old: str, new: str, where: Path) -> Path:
 
 def workload(name: str, work: Path) -> tuple[list[str], str]:
     out = str(work / f"{name}.h5")
-    if name in ("W2", "W2-f32"):
-        f32 = ["--float32"] if name == "W2-f32" else []
+    if name == "W2":
         return [ROA, "scan", str(SWING), "-o", out, "--families", "constant,jump,cos,sin",
-                "--quiet", "--json", *f32], \
-            "star scan, 4 families x 72 rays, t_end 2000" + (", float32 samples" if f32 else "")
+                "--quiet", "--json"], "star scan, 4 families x 72 rays, t_end 2000"
     if name.startswith("W3"):
         n = 101 if name == "W3-101" else 201
         return [ROA, "scan", str(SWING), "-o", out, "--families", "constant", "--scheme", "grid",
@@ -162,7 +159,7 @@ def render_section(data: dict) -> list[str]:
              "steps / trajectory | trajectory-steps / CPU s | peak RSS MB | RSS / 2 GB | "
              "run file MB | load at start |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name in ("W2", "W2-f32", "W3", "W3-101", "W4", "W5"):
+    for name in ("W2", "W3", "W3-101", "W4", "W5"):
         r = runs.get(name)
         if r is None:
             continue

@@ -12,11 +12,13 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
+import sys
 from typing import Any
 
 import click
 
-from roa_cli.errors import InputError, RoaError
+from roa_cli.errors import InputError, RoaError, StoreWriteError
 
 _KEPT = "roa_cli.kept"
 
@@ -53,6 +55,13 @@ def handle_errors(fn):
         stop.install()
         try:
             return fn(*args, **kwargs)
+        except StoreWriteError as exc:
+            # the run file could not be written (a full disk): exit at once, without the
+            # close that would write to it again; the file is that of its last flush
+            click.echo(error_message(exc), err=True)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1)
         except RoaError as exc:
             click.echo(error_message(exc), err=True)
             raise click.exceptions.Exit(getattr(exc, "exit_code", 1)) from None

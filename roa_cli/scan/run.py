@@ -19,6 +19,7 @@ from roa_cli.dde.solve import SolveOptions, integrate
 from roa_cli.errors import InputError, StudyError
 from roa_cli.scan import scheme as schemes
 from roa_cli.scan.bounds import FamilyBound, counted_verdicts, family_bound, overall
+from roa_cli.store import runfile
 from roa_cli.store.runfile import open_run
 from roa_cli.store.trajectories import TrajectorySet
 
@@ -224,7 +225,7 @@ class Scanner:
         self.group.attrs["R_hat_description"] = (
             "min norm of simulated non-convergent primary functions (def:hat_R_X); NaN: none "
             "found; verdicts counted: " + ", ".join(counted_verdicts(self.count_undecided)))
-        self.f.flush()          # every finished round is durable (docs/hdf5-layout.md)
+        runfile.flush(self.f)   # every finished round is durable (docs/hdf5-layout.md)
         return bounds
 
     def keep_decided(self) -> None:
@@ -262,7 +263,7 @@ def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, 
     passes = int(f["scan"].attrs.get("passes", 0))
     # reserve this run's pass ids first: an interrupted run never shares them with the next
     f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
-    f.flush()
+    runfile.flush(f)
     m = [len(fam.params) for fam in ctx.families]
     nrays = int(rays or spec.rays)
     refine_report = {}

@@ -20,6 +20,7 @@ import numpy as np
 
 from roa_cli.store import codec
 from roa_cli.store.runfile import read_run
+from roa_cli.store.trajectories import decode_piece
 
 
 def _busy(path: str) -> bool:
@@ -72,35 +73,44 @@ def check_set(g: h5py.Group, decode: bool = True) -> tuple[dict, list[str]]:
                         f"{n_rows} stored")
     orphan_samples = int(count[~live].sum())
     blocks = {int(k): g["samples"][k] for k in g["samples"] if k.isdigit()}
+    xblock, xstart, xcount = pc["xblock"][:P], pc["xstart"][:P], pc["xcount"][:P]
+    main_rows = np.where(order == codec.RAW, 0, count - np.maximum(order, 0))
     used = {b: 0 for b in blocks}
     decoded = 0
     ok = np.zeros(P, dtype=bool)
     for j in range(P):
-        b = int(block[j])
-        rows = int(count[j]) - max(int(order[j]), 0)
-        if b not in blocks:
-            problems.append(f"{name}: piece {j} names block {b:06d}, which does not exist")
-        elif start[j] < 0 or start[j] + rows > blocks[b].shape[0]:
-            problems.append(f"{name}: piece {j} reaches past the end of block {b:06d}")
-        else:
-            used[b] += rows
-            ok[j] = True
+        fine = True
+        for b, a, k in ((int(block[j]), int(start[j]), int(main_rows[j])),
+                        (int(xblock[j]), int(xstart[j]), int(xcount[j]))):
+            if k == 0:
+                continue
+            if b not in blocks:
+                problems.append(f"{name}: piece {j} names block {b:06d}, which does not exist")
+                fine = False
+            elif a < 0 or a + k > blocks[b].shape[0]:
+                problems.append(f"{name}: piece {j} reaches past the end of block {b:06d}")
+                fine = False
+            else:
+                used[b] += k
+        ok[j] = fine
     if decode:
         heads = pc["head"][:P]
-        for b, ds in blocks.items():      # each block read once, its pieces decoded from it
-            mine = np.flatnonzero(ok & live & (block == b))
-            if mine.size == 0:
-                continue
+        data = {}
+        for b, ds in blocks.items():          # each block read once (reads every chunk)
             try:
-                data = ds[...]
-            except Exception as exc:        # a damaged chunk: h5py/zlib says why
+                data[b] = ds[...]
+            except Exception as exc:          # a damaged chunk: h5py/zlib says why
                 problems.append(f"{name}: block {b:06d} cannot be read: {exc}")
+        for j in np.flatnonzero(ok & live):
+            if int(xcount[j]) and int(xblock[j]) not in data or (
+                    main_rows[j] and int(block[j]) not in data):
                 continue
-            for j in mine:
-                rows = int(count[j]) - max(int(order[j]), 0)
-                a = int(start[j])
-                v = codec.decode(int(order[j]), heads[j], data[a:a + rows], quanta)
-                decoded += v.shape[0]
+            x0 = int(xstart[j])
+            exc = (data[int(xblock[j])][x0:x0 + int(xcount[j])] if xcount[j]
+                   else np.zeros(0, dtype=np.uint64))
+            v = decode_piece(data.get(int(block[j])), int(start[j]), exc, int(order[j]),
+                             int(count[j]), heads[j], quanta)
+            decoded += v.shape[0]
     # coverage: each row's live pieces tile 0 .. n_samples - 1
     if np.any(live):
         o = np.lexsort((k0[live], traj[live]))
@@ -118,7 +128,7 @@ def check_set(g: h5py.Group, decode: bool = True) -> tuple[dict, list[str]]:
                             f"their n_samples samples (first row {int(wrong[0])})")
     elif n_rows and np.any(n_samples > 0):
         problems.append(f"{name}: trajectories with samples but no pieces")
-    unused = sum(ds.shape[0] for ds in blocks.values()) - sum(used.values())
+    unused = sum(ds.shape[0] for ds in blocks.values()) - sum(used.values())   # rows/values
     summary = {"trajectories": int(n_rows),
                "verdicts": {c: int(np.sum(verdict == i)) for i, c in enumerate(codes)
                             if np.any(verdict == i)},

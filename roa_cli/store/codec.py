@@ -11,8 +11,10 @@ unsigned integers (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...); the d heads Delta^j Q[
 j < d, go to the piece's row. Decoding sums back d times, in integers: bit for bit the
 quantised values. A piece with a non-finite value or |v / q| >= 2^50 is stored raw
 (``order`` -1: the float64 bits). Smooth samples have small high differences, so the
-residuals take a few bits each and gzip packs them (the width class u1/u2/u4/u8 of the
-block holding them is the smallest that fits).
+residuals take a few bits each and gzip packs them: they are stored as uint8 (if all fit) or
+uint16, and the few that do not fit (a kink of r(t), the last steps before a divergence) as
+the type's largest value, an escape, with the true value in the piece's exceptions (uint64,
+in order: :func:`split`, :func:`join`).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 MAX_ORDER = 5
 RAW = -1
 _LIMIT = float(2 ** 50)
-WIDTHS = (np.uint8, np.uint16, np.uint32, np.uint64)
+WIDTHS = (np.uint8, np.uint16)
 
 
 def power_of_two_below(value: float) -> float:
@@ -67,15 +69,26 @@ def decode(order: int, heads: np.ndarray, residual: np.ndarray, q: np.ndarray) -
     return D * q
 
 
-def width_class(residual: np.ndarray, order: int) -> int:
-    """Index into WIDTHS of the narrowest unsigned type holding ``residual``."""
-    if order == RAW or residual.size == 0:
-        return 3 if order == RAW else 0
-    top = int(residual.max())
-    for i, w in enumerate(WIDTHS):
-        if top <= np.iinfo(w).max:
-            return i
-    return 3
+def split(residual: np.ndarray, order: int):
+    """(main (uint8 or uint16), exceptions (uint64)) of a piece's residual: main holds every
+    value below the type's largest (the escape), exceptions the escaped ones in order. A raw
+    piece is all exceptions (main empty)."""
+    if order == RAW:
+        return np.zeros((0, residual.shape[1]), dtype=np.uint8), residual.reshape(-1)
+    top = int(residual.max()) if residual.size else 0
+    w = np.uint8 if top < np.iinfo(np.uint8).max else np.uint16
+    esc = np.iinfo(w).max
+    big = residual >= esc
+    main = np.where(big, esc, residual).astype(w)
+    return main, residual[big]
+
+
+def join(main: np.ndarray, exceptions: np.ndarray) -> np.ndarray:
+    """The residual (uint64) from :func:`split`'s parts."""
+    esc = np.iinfo(main.dtype).max
+    out = main.astype(np.uint64)
+    out[main == esc] = exceptions
+    return out
 
 
 def _bits(D: np.ndarray) -> float:

@@ -35,6 +35,35 @@ from roa_cli.store import writer
 
 SCHEMA_VERSION = "roa-run/2"
 
+#: files left open after a failed write (see open_run); the CLI exits without closing them
+_ABANDONED: list = []
+#: file name -> the descriptor holding its lock (open_run), used by :func:`reserve`
+_FDS: dict[str, int] = {}
+#: room reserved before a flush for the metadata it writes (bytes)
+FLUSH_RESERVE = 256 * 1024
+
+
+def reserve(f: h5py.File, nbytes: int) -> None:
+    """Make sure the file can grow by ``nbytes`` before HDF5 writes them (posix_fallocate
+    past its end): a full disk or a file size limit then fails here, with the file of the
+    last flush intact, and never halfway through a flush (which would leave a superblock
+    that points past the end of the file)."""
+    fd = _FDS.get(f.filename)
+    if fd is None:
+        return
+    end = max(os.fstat(fd).st_size, int(f.id.get_filesize()))
+    try:
+        os.posix_fallocate(fd, 0, end + int(nbytes))
+    except OSError as exc:
+        raise StoreWriteError(f"cannot write {f.filename}: {exc.strerror} ({nbytes} more "
+                              f"bytes needed); it keeps what was flushed before") from None
+
+
+def flush(f: h5py.File) -> None:
+    """reserve() room for the metadata, then flush the file to disk."""
+    reserve(f, FLUSH_RESERVE)
+    f.flush()
+
 #: string dtype for variable-length UTF-8 text in datasets and attributes
 TEXT = h5py.string_dtype(encoding="utf-8")
 
@@ -163,14 +192,26 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
             g.create_dataset("source", data=source, dtype=TEXT)
             g.create_dataset("resolved", data=resolved, dtype=TEXT)
             g.attrs["source_path"] = str(study.source_path or "")
+        _FDS[f.filename] = fd
         f.attrs["modified"] = _now()
         f.attrs["writer"] = _writer_record()
-        f.flush()
+        flush(f)
         with stop.deferred():
-            yield f
+            try:
+                yield f
+            except OSError as exc:          # h5py's error of a failed write
+                raise StoreWriteError(f"cannot write {path}: {exc}; it keeps what was "
+                                      f"flushed before") from None
+    except StoreWriteError:
+        # HDF5 cannot close a file whose writes fail (its close flushes, and may crash):
+        # leave it open, as a kill would; the file on disk is that of the last flush
+        _ABANDONED.append(f)
+        f = None
+        raise
     finally:
         try:
-            writer.drain()      # no background sample write outlives its file
+            if f is not None:
+                writer.drain()      # no background sample write outlives its file
         finally:
             try:
                 if f is not None:
@@ -182,6 +223,7 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
                         raise StoreWriteError(f"cannot finish writing {path}: {exc}; it "
                                               f"keeps what was flushed before") from None
             finally:
+                _FDS.pop(path, None)
                 os.close(fd)
 
 

@@ -32,12 +32,13 @@ from roa_cli.dde.solve import VERDICTS, Trajectory
 from roa_cli.errors import StoreWriteError
 from roa_cli.jit import jitted
 from roa_cli.store import codec, writer
+from roa_cli.store import runfile
 from roa_cli.store.runfile import TEXT
 
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
 _SAMPLE_CHUNK = 1 << 14           # rows per chunk of a sample block
-GZIP_LEVEL = 1                    # of the sample blocks (docs/hdf5-layout.md, File size)
+GZIP_LEVEL = 4                    # of the sample blocks (docs/hdf5-layout.md, File size)
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 _WRITE_SAMPLES = 1 << 18          # pieces collected before one write of samples/x and samples/r
@@ -243,7 +244,7 @@ class TrajectorySet:
             group.attrs["codec"] = CODEC
             group.attrs["quanta"] = np.array(
                 [codec.power_of_two_below(atol)] * n
-                + [codec.power_of_two_below(1e-3 * converged_below)])
+                + [codec.power_of_two_below(converged_below / 16)])
             group.attrs["breaks"] = np.asarray(breaks, dtype=float)
         self.quanta = np.asarray(group.attrs["quanta"], dtype=float)
         self.breaks = np.asarray(group.attrs.get("breaks", []), dtype=float)
@@ -274,12 +275,18 @@ class TrajectorySet:
             "pstart": _extendable(pc, "start", dtype="i8", doc="first row in the block"),
             "porder": _extendable(pc, "order", dtype="i1",
                                   doc="difference order d of the codec (-1: raw float64 bits)"),
+            "pxblock": _extendable(pc, "xblock", dtype="i8",
+                                   doc="block of the piece's exceptions (uint64)"),
+            "pxstart": _extendable(pc, "xstart", dtype="i8", doc="first exception in xblock"),
+            "pxcount": _extendable(pc, "xcount", dtype="i8",
+                                   doc="exceptions (raw piece: count * (n + 1) float64 bits)"),
             "phead": _extendable(pc, "head", (n + 1, codec.MAX_ORDER), dtype="i8",
                                  chunk=256, doc="Delta^j Q[0], j < order, per column"),
         }
         _trim(self.ds, ("p", "norm", "verdict", "reason", "t_decided", "pass", "ray", "round",
                         "modulus", "steps", "rejected", "n_samples", "r_min", "k_min"))
-        _trim(self.ds, ("pt", "pk0", "pcount", "pblock", "pstart", "porder", "phead"))
+        _trim(self.ds, ("pt", "pk0", "pcount", "pblock", "pstart", "porder", "pxblock",
+                        "pxstart", "pxcount", "phead"))
         self._len = {key: int(ds.shape[0]) for key, ds in self.ds.items()}
         self._next_block = 1 + max((int(k) for k in self.samples if k.isdigit()), default=-1)
         self.meta: dict[int, dict] = {}
@@ -531,7 +538,7 @@ class TrajectorySet:
         x, r = self._out_x[:k].copy(), self._out_r[:k].copy()
         tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
         first = self._next_block
-        self._next_block += len(codec.WIDTHS)
+        self._next_block += 3
         self._write_job = writer.submit(self._write_blocks, x, r, counts.copy(), k0.copy(),
                                         first)
         self._unindexed.append((tids, k0, counts, self._write_job))
@@ -542,13 +549,14 @@ class TrajectorySet:
                       first: int):
         """(In the writer thread.) Encode the pieces (roa_cli.store.codec), each cut after
         the samples on or just before a breakpoint (a kink in x makes its differences
-        large), and write the residuals as one new block per width class, blocks ``first`` +
-        class. Returns the stored pieces' (parent, k0, count, block, start, order, head):
-        ``parent`` the index of the gathered piece each comes from."""
+        large), and write them as new blocks: ``first`` (uint8 residuals), ``first`` + 1
+        (uint16), ``first`` + 2 (uint64 exceptions and raw pieces). Returns the stored
+        pieces' columns (parent, k0, count, block, start, order, xblock, xstart, xcount,
+        head); ``parent`` the index of the gathered piece each comes from."""
         cut_k = np.floor(self.breaks / self.dt + 1e-9).astype(np.int64)
-        out = [[] for _ in range(7)]
-        parts: dict[int, list[np.ndarray]] = {}
-        filled: dict[int, int] = {}
+        out = [[] for _ in range(10)]
+        parts: dict[int, list[np.ndarray]] = {0: [], 1: [], 2: []}
+        filled = {0: 0, 1: 0, 2: 0}
         at = 0
         for i in range(counts.size):
             c, k0 = int(counts[i]), int(k0s[i])
@@ -557,27 +565,40 @@ class TrajectorySet:
                 a, b = int(a), int(b)
                 v = np.column_stack((x[at + a:at + b], r[at + a:at + b]))
                 d, head, res = codec.encode(v, self.quanta)
-                w = codec.width_class(res, d)
-                start = filled.get(w, 0)
-                filled[w] = start + res.shape[0]
-                parts.setdefault(w, []).append(res)
-                for lst, val in zip(out, (i, k0 + a, b - a, first + w, start, d, head)):
+                main, exc = codec.split(res, d)
+                w = 0 if main.dtype == np.uint8 else 1
+                start, xstart = filled[w], filled[2]
+                filled[w] += main.shape[0]
+                filled[2] += exc.size
+                parts[w].append(main)
+                parts[2].append(exc)
+                for lst, val in zip(out, (i, k0 + a, b - a, first + w, start, d, first + 2,
+                                          xstart, exc.size, head)):
                     lst.append(val)
             at += c
+        runfile.reserve(self.g.file, 65536 + sum(int(sum(c.nbytes for c in v))
+                                                  for v in parts.values()))
         for w, chunks in parts.items():
-            data = np.concatenate(chunks).astype(codec.WIDTHS[w])
-            opts = {}
-            if data.shape[0]:
-                opts = dict(chunks=(min(len(data), _SAMPLE_CHUNK), self.n + 1),
-                            compression="gzip", compression_opts=GZIP_LEVEL,
-                            shuffle=data.dtype.itemsize > 1)
-            ds = self.samples.create_dataset(f"{first + w:06d}", data=data, **opts)
-            ds.attrs["description"] = "zig-zag residuals of the sample codec (pieces/)"
-        dtypes = (np.int64, np.int64, np.int64, np.int64, np.int64, np.int8, np.int64)
-        res = [np.array(v, dtype=t) for v, t in zip(out[:6], dtypes)]
-        heads = (np.stack(out[6]) if out[6]
+            if w == 2:
+                data = np.concatenate(chunks) if chunks else np.zeros(0, dtype=np.uint64)
+                shape_tail = ()
+            else:
+                data = (np.concatenate(chunks) if chunks
+                        else np.zeros((0, self.n + 1))).astype(codec.WIDTHS[w])
+                shape_tail = (self.n + 1,)
+            if data.shape[0] == 0:
+                continue
+            ds = self.samples.create_dataset(
+                f"{first + w:06d}", data=data,
+                chunks=(min(len(data), _SAMPLE_CHUNK),) + shape_tail, compression="gzip",
+                compression_opts=GZIP_LEVEL, shuffle=data.dtype.itemsize > 1)
+            ds.attrs["description"] = ("uint64 exceptions of the sample codec (pieces/)" if w == 2
+                                       else "zig-zag residuals of the sample codec (pieces/)")
+        dtypes = (np.int64,) * 5 + (np.int8,) + (np.int64,) * 3
+        cols = [np.array(v, dtype=t) for v, t in zip(out[:9], dtypes)]
+        heads = (np.stack(out[9]) if out[9]
                  else np.zeros((0, self.n + 1, codec.MAX_ORDER), dtype=np.int64))
-        return (*res, heads)
+        return (*cols, heads)
 
     def _wait_write(self) -> None:
         """Wait for this set's write in the background writer; its error is raised here."""
@@ -625,8 +646,8 @@ class TrajectorySet:
             for t, _, _, job in self._unindexed:
                 parent, *rest = job.result()
                 done.append((t[parent], *rest))
-            tids, k0, counts, blocks, starts, orders, heads = (np.concatenate(v)
-                                                               for v in zip(*done))
+            (tids, k0, counts, blocks, starts, orders, xblocks, xstarts, xcounts,
+             heads) = (np.concatenate(v) for v in zip(*done))
             self._unindexed = []
             trajs = np.array([self.rows.get(int(t), self.count) for t in tids], dtype=np.int64)
             late = trajs >= self.count
@@ -637,6 +658,9 @@ class TrajectorySet:
             self._append_ds("pblock", blocks)
             self._append_ds("pstart", starts)
             self._append_ds("porder", orders)
+            self._append_ds("pxblock", xblocks)
+            self._append_ds("pxstart", xstarts)
+            self._append_ds("pxcount", xcounts)
             self._append_ds("phead", heads)
             self._provisional.extend(zip((at + np.flatnonzero(late)).tolist(),
                                          tids[late].tolist()))
@@ -653,7 +677,7 @@ class TrajectorySet:
                 fixed = set(pos.tolist())
                 self._provisional = [q for q in self._provisional if q[0] not in fixed]
         if durable:
-            self.g.file.flush()
+            runfile.flush(self.g.file)
 
 
 def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":
@@ -726,6 +750,9 @@ class SampleReader:
         self.block = pc["block"][...]
         self.start = pc["start"][...]
         self.order = pc["order"][...]
+        self.xblock = pc["xblock"][...]
+        self.xstart = pc["xstart"][...]
+        self.xcount = pc["xcount"][...]
         self.head = pc["head"]
         self.dt = float(group.attrs["output_step"])
         self.quanta = np.asarray(group.attrs["quanta"], dtype=float)
@@ -737,11 +764,14 @@ class SampleReader:
 
     def columns(self, j: int) -> np.ndarray:
         """The decoded columns (count, n + 1) of piece ``j``: x then r."""
-        d = int(self.order[j])
-        rows = int(self.count[j]) - max(d, 0)
-        a = int(self.start[j])
-        res = self.g["samples"][f"{int(self.block[j]):06d}"][a:a + rows]
-        return codec.decode(d, self.head[j], res, self.quanta)
+        blocks = self.g["samples"]
+        d, c = int(self.order[j]), int(self.count[j])
+        x0, nx = int(self.xstart[j]), int(self.xcount[j])
+        exc = (blocks[f"{int(self.xblock[j]):06d}"][x0:x0 + nx] if nx
+               else np.zeros(0, dtype=np.uint64))
+        main = (blocks[f"{int(self.block[j]):06d}"] if d != codec.RAW and c - d > 0
+                else None)
+        return decode_piece(main, int(self.start[j]), exc, d, c, self.head[j], self.quanta)
 
     def samples(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t (N,), x (N, n), r (N,)) of trajectory ``row``."""
@@ -773,6 +803,20 @@ class SampleReader:
         return Trajectory(row, t, x, r, str(index.verdict[row]), float(index.t_decided[row]),
                           str(index.reason[row]), int(index.steps[row]),
                           int(index.rejected[row]))
+
+
+def decode_piece(main, start: int, exc: np.ndarray, order: int, count: int, head,
+                 quanta: np.ndarray) -> np.ndarray:
+    """The columns (count, n + 1) of one piece from its block (``main``, an array or dataset,
+    rows start..), its exceptions and its row (docs/hdf5-layout.md gives the same steps in
+    plain numpy)."""
+    width = quanta.size
+    if order == codec.RAW:
+        return codec.decode(order, head, np.asarray(exc).reshape(count, width), quanta)
+    rows = count - order
+    m = (np.asarray(main[start:start + rows]) if rows and main is not None
+         else np.zeros((0, width), dtype=np.uint8))
+    return codec.decode(order, head, codec.join(m, np.asarray(exc)), quanta)
 
 
 def evaluate(ts: np.ndarray, x: np.ndarray, t: np.ndarray, breaks=(), points: int = 6):

@@ -20,7 +20,9 @@ def test_decode_gives_the_quantised_values_bit_for_bit(c):
                          np.abs(np.sin(t))))
     q = np.array([2.0 ** -27, 2.0 ** -27, 2.0 ** -20])
     d, head, res = codec.encode(v, q)
-    back = codec.decode(d, head, res.astype(codec.WIDTHS[codec.width_class(res, d)]), q)
+    main, exc = codec.split(res, d)
+    assert main.dtype in (np.uint8, np.uint16) and exc.size < max(1, res.size) // 10 + 4
+    back = codec.decode(d, head, codec.join(main, exc), q)
     assert np.array_equal(back, np.rint(v / q) * q)
     assert np.all(np.abs(back - v) <= q / 2)
     assert res.shape[0] == c - max(d, 0)
@@ -33,6 +35,16 @@ def test_non_finite_or_huge_pieces_are_stored_raw():
         d, head, res = codec.encode(v, q)
         assert d == codec.RAW
         assert np.array_equal(codec.decode(d, head, res, q), v, equal_nan=True)
+
+
+def test_escaped_values_come_back_in_order():
+    res = np.array([[1, 70000], [65535, 3], [2 ** 40, 65534]], dtype=np.uint64)
+    main, exc = codec.split(res, 2)
+    assert main.dtype == np.uint16 and list(exc) == [70000, 65535, 2 ** 40]
+    assert np.array_equal(codec.join(main, exc), res)
+    small = np.array([[1, 254]], dtype=np.uint64)
+    main, exc = codec.split(small, 1)
+    assert main.dtype == np.uint8 and exc.size == 0
 
 
 def test_zigzag_round_trip_of_extremes():
