@@ -52,6 +52,10 @@ def _fmt(v) -> str:
 @click.option("--lookahead", type=click.IntRange(min=1), default=1, show_default=True,
               help="Star: moduli per ray and round (more parallel work, more simulations).")
 @count_undecided_option
+@click.option("--resume", is_flag=True,
+              help="Continue the stopped scan in RUN.h5 (the same command, stopped by Ctrl-C, "
+                   "SIGTERM, kill or a full disk): stored verdicts are replayed, only what was "
+                   "not decided is simulated.")
 @t_end_option
 @backend_option
 @quiet_option
@@ -59,21 +63,21 @@ def _fmt(v) -> str:
 @verbose_option
 @handle_errors
 def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
-         t_end, backend, quiet, as_json):
+         resume, t_end, backend, quiet, as_json):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
     from roa_cli.study.load import load_study
 
     st = load_study(study)
     axes = parse_grid(grid)
-    set_kept(f"{output} keeps every finished round")
+    set_kept(f"{output} keeps every decided trajectory (continue with --resume)")
     overrides = {"t_end": t_end} if t_end else None
     bar = RoundProgress("scan", disable=True if quiet else None)
     try:
         res = run_scan(st, output, families=families, rays=rays, scheme=scheme, refine=refine,
                        lookahead=lookahead, count_undecided=count_undecided,
                        backend=backend, solver_overrides=overrides, progress=bar,
-                       grid=axes)
+                       grid=axes, resume=resume)
     finally:
         bar.close()
     out = res.to_json()

@@ -9,6 +9,7 @@ the same file adds to them).
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -131,6 +132,7 @@ class Scanner:
             s.g.attrs["phi"] = [str(t) for t in (spec.phi_text or ())]
             s.g.attrs["kind"] = "basis" if spec.basis is not None else "expression"
         self.next_id = 0
+        self.replay: dict = {}      # see resume_from
         self.rounds = 0
         self.simulated = 0
 
@@ -144,30 +146,45 @@ class Scanner:
         ids = self.next_id + np.arange(len(requests))     # batch id of request i
         self.next_id += len(requests)
         kwargs = {} if self.backend is None else {"backend": self.backend}
-        # one engine batch per family: a trajectory's numbers depend only on its own initial
-        # function (tables with the family's fixed nodes, its own breakpoints), never on
-        # which other families share the round
+        known = {}                  # request index -> verdict stored by the run being resumed
+        if self.replay:
+            for i, r in enumerate(requests):
+                v = self.replay.get(_replay_key(r.family, pass_id, self.rounds, r.p))
+                if v is not None:
+                    known[i] = v
+        # one engine batch per family (and per slice of max_batch rows, as integrate slices
+        # a large batch): a trajectory's numbers depend only on its own initial function
+        # (tables with the family's fixed nodes, its own breakpoints), never on which other
+        # families share the round; a resumed round simulates only what was not stored, in
+        # the slices of the run it continues, so its rows come in the same order
+        B = max(1, ctx.options.max_batch)
         for k in np.unique(fam_idx):
-            pos = np.flatnonzero(fam_idx == k)
-            P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
-            table = ctx.families[k].table(P, nodes_per_unit=ctx.nodes_per_unit[k])
-            norms = ctx.families[k].norms(P, ctx.norm)
-            reqs = [requests[i] for i in pos]
-            self.sets[k].expect(ids[pos], [r.p for r in reqs], norms,
-                                np.full(pos.size, pass_id), [r.ray for r in reqs],
-                                np.full(pos.size, self.rounds), [r.modulus for r in reqs])
-            integrate(ctx.system, table, ctx.options, ctx.norm, sink=self.sets[k],
-                      ids=ids[pos], progress=self.progress, **kwargs)
+            fam_pos = np.flatnonzero(fam_idx == k)
+            for s0 in range(0, fam_pos.size, B):
+                pos = np.array([i for i in fam_pos[s0:s0 + B] if i not in known], dtype=int)
+                if pos.size == 0:
+                    continue
+                P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
+                table = ctx.families[k].table(P, nodes_per_unit=ctx.nodes_per_unit[k])
+                norms = ctx.families[k].norms(P, ctx.norm)
+                reqs = [requests[i] for i in pos]
+                self.sets[k].expect(ids[pos], [r.p for r in reqs], norms,
+                                    np.full(pos.size, pass_id), [r.ray for r in reqs],
+                                    np.full(pos.size, self.rounds), [r.modulus for r in reqs])
+                integrate(ctx.system, table, ctx.options, ctx.norm, sink=self.sets[k],
+                          ids=ids[pos], progress=self.progress, **kwargs)
+                self.simulated += int(pos.size)
         order = np.arange(len(requests))
         counted = counted_verdicts(self.count_undecided)
         flags = np.zeros(len(requests), dtype=bool)
         for j, req_pos in enumerate(order):
-            verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
+            verdict = known.get(int(req_pos))
+            if verdict is None:
+                verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
             flags[req_pos] = verdict in counted
         for s in self.sets:
             s.flush(durable=False)
         self.rounds += 1
-        self.simulated += len(requests)
         self.group.attrs["rounds_completed"] = self.rounds
         return flags
 
@@ -228,6 +245,15 @@ class Scanner:
         runfile.flush(self.f)   # every finished round is durable (docs/hdf5-layout.md)
         return bounds
 
+    def resume_from(self, passes) -> None:
+        """Replay the stored verdicts of passes ``passes`` (a stopped run being resumed): a
+        request of the same family, pass, round and parameters is not simulated again."""
+        for k, s in enumerate(self.sets):
+            idx = s.index()
+            for row in np.flatnonzero(np.isin(idx.pass_, list(passes))):
+                key = _replay_key(k, int(idx.pass_[row]), int(idx.round[row]), idx.p[row])
+                self.replay[key] = str(idx.verdict[row])
+
     def keep_decided(self) -> None:
         """After an interrupt (at a checkpoint, roa_cli.stop): write every trajectory decided
         so far and the bounds they give."""
@@ -236,10 +262,16 @@ class Scanner:
         self.write_bounds()
 
 
+def _replay_key(family: int, pass_id: int, round_: int, p) -> tuple:
+    return (int(family), int(pass_id), int(round_), np.asarray(p, dtype=float).tobytes())
+
+
 def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False,
              lookahead=1, count_undecided=False, backend=None,
-             solver_overrides=None, progress=None, grid=None) -> ScanResult:
-    """Run the study's scan into ``path`` (created or added to)."""
+             solver_overrides=None, progress=None, grid=None, resume=False) -> ScanResult:
+    """Run the study's scan into ``path`` (created or added to). ``resume``: continue the
+    stopped scan of the same command in ``path`` (its stored verdicts are replayed, what
+    it had not decided is simulated), ending with the rows an unstopped run writes."""
     if study.scan is None:
         raise StudyError("the study has no 'scan' section; roa scan needs one",
                          file=study.source_path, key="scan")
@@ -251,21 +283,42 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
         sc = Scanner(ctx, f, count_undecided, backend, progress)
         try:
             return _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead,
-                             grid)
+                             grid, resume)
         except KeyboardInterrupt:
             sc.keep_decided()
             raise
 
 
-def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, grid):
+def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, grid, resume):
     """run_scan's passes on the open file."""
     _check_solver(f["scan"], ctx.options, path)
-    passes = int(f["scan"].attrs.get("passes", 0))
-    # reserve this run's pass ids first: an interrupted run never shares them with the next
-    f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
+    nrays = int(rays or spec.rays)
+    record = json.dumps({"scheme": kind, "families": [s.name for s in ctx.specs],
+                         "rays": nrays, "refine": bool(refine), "lookahead": int(lookahead),
+                         "grid": {k: list(v) for k, v in (grid or spec.grid or {}).items()}
+                         if kind == "grid" else None,
+                         "count_undecided": bool(sc.count_undecided)}, sort_keys=True)
+    if resume:
+        stopped = str(f["scan"].attrs.get("stopped", "") or "")
+        if not stopped:
+            raise InputError(f"{path} has no stopped scan to resume (its last scan finished, or "
+                             f"it has none); run without --resume", key="--resume")
+        pass_id, old = stopped.split(" ", 1)
+        if old != record:
+            a, b = json.loads(old), json.loads(record)
+            diff = ", ".join(f"{k} {a.get(k)} -> {b.get(k)}" for k in sorted(b)
+                             if a.get(k) != b.get(k))
+            raise InputError(f"--resume continues the stopped scan with its own arguments; "
+                             f"these differ: {diff}", key="--resume")
+        passes = int(pass_id)
+        sc.resume_from(range(passes, passes + (2 if kind == "star" and refine else 1)))
+    else:
+        passes = int(f["scan"].attrs.get("passes", 0))
+        # reserve this run's pass ids first: an interrupted run never shares them with the next
+        f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
+        f["scan"].attrs["stopped"] = f"{passes} {record}"     # cleared when the scan ends
     runfile.flush(f)
     m = [len(fam.params) for fam in ctx.families]
-    nrays = int(rays or spec.rays)
     refine_report = {}
     extra = {}
     if kind == "star":
@@ -303,7 +356,8 @@ def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, 
         passes += 1
     else:
         raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
-    f["scan"].attrs["passes"] = passes
+    f["scan"].attrs["passes"] = max(passes, int(f["scan"].attrs.get("passes", 0)))
+    f["scan"].attrs["stopped"] = ""
     bounds = sc.write_bounds()
     res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
                      time.perf_counter() - t0, refine_report, kind, extra)

@@ -1,11 +1,12 @@
 """The sample codec of trajectory sets (docs/hdf5-layout.md, Samples): lossless on a grid of
 the solver's tolerance, small for smooth trajectories.
 
-A piece holds samples k0 .. k0 + c - 1 of one trajectory: the states x (c, n) and r (c,) as
-columns v (c, n + 1). Each column j is quantised, Q = rint(v / q_j) with q_j a power of two
-(``quanta``: the largest one <= the solver's atol for the states, <= 1e-3 converged_below
-for r: r(t) is kept at the resolution its uses need, its minimum exactly in ``traj/``), so
-Q * q_j is exact and |Q q_j - v| <= q_j / 2. The stored residual is the d-th difference
+A piece holds samples k0 .. k0 + c - 1 of one trajectory: the states x (c, n) and log r
+(c,) as columns v (c, n + 1) (TrajectorySet). Each column j is quantised, Q = rint(v / q_j)
+with q_j a power of two (``quanta``: the largest one <= 2 atol for the states, an error
+q / 2 below atol;
+R_QUANTUM for log r, a relative error of r below 1.3e-4, the resolution its plots need,
+its minimum being kept exactly in ``traj/``), so Q * q_j is exact and |Q q_j - v| <= q_j / 2. The stored residual is the d-th difference
 Delta^d Q (d = the piece's ``order``, 0..5, the one with the fewest bits), zig-zag mapped to
 unsigned integers (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...); the d heads Delta^j Q[0],
 j < d, go to the piece's row. Decoding sums back d times, in integers: bit for bit the
@@ -24,6 +25,7 @@ import math
 import numpy as np
 
 MAX_ORDER = 5
+R_QUANTUM = 2.0 ** -12          # of log r (TrajectorySet)
 RAW = -1
 _LIMIT = float(2 ** 50)
 WIDTHS = (np.uint8, np.uint16)

@@ -231,6 +231,8 @@ def _readable(path: str) -> None:
     """A clear StoreError for a file that HDF5 cannot open (truncated, not HDF5)."""
     if os.path.isdir(path):
         raise StoreError(f"{path} is a directory, not a run file")
+    if os.path.getsize(path) == 0:
+        raise StoreError(f"{path} is empty (a writer was stopped before it wrote anything)")
     try:
         ok = h5py.is_hdf5(path)
     except OSError:

@@ -242,9 +242,8 @@ class TrajectorySet:
             group.attrs["params"] = list(params)
             group.attrs["codes"] = list(VERDICTS)
             group.attrs["codec"] = CODEC
-            group.attrs["quanta"] = np.array(
-                [codec.power_of_two_below(atol)] * n
-                + [codec.power_of_two_below(converged_below / 16)])
+            group.attrs["quanta"] = np.array([codec.power_of_two_below(2 * atol)] * n
+                                             + [codec.R_QUANTUM])
             group.attrs["breaks"] = np.asarray(breaks, dtype=float)
         self.quanta = np.asarray(group.attrs["quanta"], dtype=float)
         self.breaks = np.asarray(group.attrs.get("breaks", []), dtype=float)
@@ -324,7 +323,7 @@ class TrajectorySet:
     @classmethod
     def for_system(cls, group: h5py.Group, system, options, params=()) -> "TrajectorySet":
         """The set of trajectories of ``system`` under solver ``options`` (SolveOptions): its
-        quanta from atol and converged_below, its breakpoints t = 0 and those propagated by
+        quanta from atol, its breakpoints t = 0 and those propagated by
         the delays (roa_cli.dde.controller.propagated_breakpoints)."""
         from roa_cli.dde.controller import propagated_breakpoints
 
@@ -563,8 +562,12 @@ class TrajectorySet:
             inner = cut_k[(cut_k >= k0) & (cut_k < k0 + c - 1)] + 1 - k0
             for a, b in zip(np.concatenate(([0], inner)), np.concatenate((inner, [c]))):
                 a, b = int(a), int(b)
-                v = np.column_stack((x[at + a:at + b], r[at + a:at + b]))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    v = np.column_stack((x[at + a:at + b], np.log(r[at + a:at + b])))
                 d, head, res = codec.encode(v, self.quanta)
+                if d == codec.RAW:          # raw pieces keep r itself (r = 0, NaN ...)
+                    v[:, -1] = r[at + a:at + b]
+                    res = np.ascontiguousarray(v).view(np.uint64)
                 main, exc = codec.split(res, d)
                 w = 0 if main.dtype == np.uint8 else 1
                 start, xstart = filled[w], filled[2]
@@ -811,12 +814,14 @@ def decode_piece(main, start: int, exc: np.ndarray, order: int, count: int, head
     rows start..), its exceptions and its row (docs/hdf5-layout.md gives the same steps in
     plain numpy)."""
     width = quanta.size
-    if order == codec.RAW:
+    if order == codec.RAW:                 # float64 bits of x and r
         return codec.decode(order, head, np.asarray(exc).reshape(count, width), quanta)
     rows = count - order
     m = (np.asarray(main[start:start + rows]) if rows and main is not None
          else np.zeros((0, width), dtype=np.uint8))
-    return codec.decode(order, head, codec.join(m, np.asarray(exc)), quanta)
+    v = codec.decode(order, head, codec.join(m, np.asarray(exc)), quanta)
+    v[:, -1] = np.exp(v[:, -1])            # the last column is log r
+    return v
 
 
 def evaluate(ts: np.ndarray, x: np.ndarray, t: np.ndarray, breaks=(), points: int = 6):

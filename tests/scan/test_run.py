@@ -54,8 +54,8 @@ def test_every_trajectory_is_stored_with_its_verdict(scanned):
                 t, x, r = rd.samples(row)
                 assert t[0] == 0.0 and x.shape == (t.size, 1)
                 assert t[-1] <= idx.t_decided[row] + 1e-12
-                q = g.attrs["quanta"][-1]        # r is stored on a grid of quanta[-1]
-                assert abs(r[0] - idx.norm[row]) <= q / 2 + 1e-12
+                q = g.attrs["quanta"][-1]        # log r is stored on a grid of quanta[-1]
+                assert abs(r[0] - idx.norm[row]) <= idx.norm[row] * q / 2 * 1.001
             assert "first_nonconvergent" in g["rays/pass0"]
         assert total == res.trajectories
         assert f["scan"].attrs["rounds_completed"] == res.rounds

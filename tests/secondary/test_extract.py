@@ -33,7 +33,7 @@ def _brute_force(group, rows):
 
 def test_row_minima_agree_with_a_brute_force_scan_of_each_trajectory(scanned_file):
     """The minima kept at full precision during the scan against the stored r(t_k), which
-    is quantised to quanta[-1] (error at most half of it)."""
+    is log r quantised to quanta[-1] (relative error at most half of it)."""
     with h5py.File(scanned_file, "r") as f:
         for name in FAMILIES:
             g = f["scan"][name]
@@ -41,11 +41,11 @@ def test_row_minima_agree_with_a_brute_force_scan_of_each_trajectory(scanned_fil
             rows = np.arange(len(read_index(g)))[::-1]          # any order
             r_min, k_min = row_minima(g, rows)
             want_r, want_k = _brute_force(g, rows)
-            assert np.all(np.abs(r_min - want_r) <= q / 2)
+            assert np.all(np.abs(r_min - want_r) <= r_min * q / 2 * 1.001)
             reader = SampleReader(g)
             for row, k, rm in zip(rows, k_min, r_min):
                 _, _, r = reader.samples(int(row))
-                assert abs(r[k] - rm) <= q / 2
+                assert abs(r[k] - rm) <= rm * q / 2 * 1.001
 
 
 def test_row_minima_combine_pieces_and_take_the_first_minimum(tmp_path, monkeypatch):

@@ -46,7 +46,8 @@ def test_secondary_group_holds_bounds_segments_curves_and_rows(secondary_file):
             assert np.array_equal(g["curve/r"][...], r)
             k = int(round(fj["t_min"] / 0.05))
             q = f["scan"][name].attrs["quanta"][-1]     # stored r: on the codec's grid
-            assert r[k] == np.min(r) and abs(r[k] - g.attrs["r_sampled"]) <= q / 2
+            rs = g.attrs["r_sampled"]
+            assert r[k] == np.min(r) and abs(r[k] - rs) <= rs * q / 2 * 1.001
             seg = g["segment"]
             assert seg["theta"][0] == -1.0 and seg["theta"][-1] == 0.0
             assert seg["values"].shape == (seg["theta"].shape[0], 1)

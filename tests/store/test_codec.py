@@ -87,3 +87,30 @@ def test_a_stored_trajectory_at_any_t_is_within_the_solver_tolerance(tmp_path):
     print("max error / tolerance", ratio)
     assert ratio < 1.0
     assert 0.0 in rd.breaks and 20.0 in rd.breaks and 40.0 in rd.breaks
+
+
+def test_the_plain_h5py_recipe_of_the_layout_doc_reads_what_the_reader_reads(tmp_path):
+    """docs/hdf5-layout.md's code (plain h5py and numpy) against SampleReader, on pieces of
+    every kind: uint8 and uint16 residuals, escaped values, a raw piece."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "hdf5-layout.md").read_text()
+    code = re.search(r"```python\n(.*?)```", doc.split("### Samples")[1], re.S).group(1)
+    ns: dict = {}
+    exec(compile(code, "docs/hdf5-layout.md", "exec"), ns)      # our own documentation
+    t = np.arange(300) * 0.05
+    rows = [np.sin(t), np.exp(0.2 * t), np.full(300, 1e-3), np.where(t > 7, np.nan, t)]
+    with h5py.File(tmp_path / "t.h5", "w") as f:
+        ts = TrajectorySet(f.create_group("set"), n=1, m=1, output_step=0.05)
+        ids = np.arange(len(rows))
+        ts.expect(ids, [[0.0]] * 4, [1.0] * 4, [0] * 4, [0] * 4, [0] * 4, [1.0] * 4)
+        x = np.stack(rows)[:, :, None]
+        ts.chunk(ids, 0, np.full(4, 300), x, np.abs(np.stack(rows)))
+        ts.verdicts(ids, ["escaped"] * 4, np.zeros(4), ["r"] * 4, np.zeros(4), np.zeros(4))
+        ts.flush()
+        g = f["set"]
+        rd = SampleReader(g)
+        assert set(g["pieces/order"][...]) & {-1} and g["pieces/xcount"][...].sum() > 0
+        for j in range(g["pieces/traj"].shape[0]):
+            np.testing.assert_array_equal(ns["piece"](g, j), rd.columns(j))

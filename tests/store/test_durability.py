@@ -89,8 +89,8 @@ def test_kill_9_at_random_moments_leaves_a_whole_file(tmp_path, reference):
             kept.append(0)           # killed before the file had anything (its lock file)
             continue
         rep, mine = _assert_prefix_of_reference(path, ref)
-        with h5py.File(path, "r", locking=False) as f:
-            assert f.attrs["writer"] or p.returncode == 0    # killed: the writer is named
+        with h5py.File(path, "r", locking=False) as f:    # killed: the writer is named
+            assert f.attrs["writer"] or len(mine) == len(ref)   # (unless it had finished)
         kept.append(len(mine))
         # the file is still usable: a second run onto it adds to it and ends whole
         q = _start(path)
@@ -157,3 +157,42 @@ def roa_cli_run():
         return subprocess.run([ROA, *map(str, args)], capture_output=True, text=True, env=env,
                               timeout=300)
     return run
+
+
+@pytest.mark.parametrize("how", ["kill", "term"])
+def test_resume_after_a_stop_ends_with_the_rows_of_an_unstopped_run(tmp_path, reference, how):
+    """Stopped at a random moment (kill -9 or SIGTERM), then `--resume`: every trajectory,
+    every row in its order, and every sample equal to the unstopped run's; the replayed
+    rounds are not simulated again."""
+    ref_path, wall, ref = reference
+    rng = np.random.default_rng(1 if how == "kill" else 2)
+    path = tmp_path / "r.h5"
+    p = _start(path)
+    time.sleep(rng.uniform(0.25, 0.5) * wall)
+    p.send_signal(signal.SIGKILL if how == "kill" else signal.SIGTERM)
+    p.communicate()
+    if not path.exists() or path.stat().st_size == 0:
+        pytest.skip("stopped before the file was written")
+    if p.returncode == 0:                   # finished before the signal: nothing to resume
+        q = _start(path, "--resume")
+        _, err = q.communicate(timeout=600)
+        assert q.returncode == 2 and "no stopped scan to resume" in err
+        return
+    assert p.returncode == (-9 if how == "kill" else 143)
+    before = len(_contents(path))
+    q = _start(path, "--resume", "--json")
+    out, err = q.communicate(timeout=600)
+    assert q.returncode == 0, err
+    import json
+
+    res = json.loads(out)
+    assert res["trajectories"] == len(ref) - before     # simulated: only what was missing
+    mine = _contents(path)
+    assert set(mine) == set(ref)
+    assert all(_same(mine[k], ref[k]) for k in ref)
+    with h5py.File(path, "r", locking=False) as f, h5py.File(ref_path, "r") as g:
+        for fam in ("constant", "cos"):
+            a, b = read_index(f["scan"][fam]), read_index(g["scan"][fam])
+            assert np.array_equal(a.p, b.p) and np.array_equal(a.t_decided, b.t_decided)
+            assert f["scan"][fam].attrs["R_hat"] == g["scan"][fam].attrs["R_hat"]
+    assert check_file(str(path))["ok"]

@@ -159,7 +159,8 @@ def test_every_trajectory_reads_back_as_delivered(tmp_path, monkeypatch, limits,
             t, x, r = rd.samples(row)
             q = g.attrs["quanta"]           # the codec's grid: error at most half a quantum
             assert np.all(np.abs(x - tr.x) <= q[:-1] / 2)
-            assert np.all(np.abs(r - tr.r) <= q[-1] / 2)
+            ok = np.isnan(tr.r) | (np.abs(r - tr.r) <= np.abs(tr.r) * q[-1] / 2 * 1.001)
+            assert np.all(ok)                # r: log r on the grid, relative error
             np.testing.assert_array_equal(t, tr.t)
             assert (idx.verdict[row], idx.reason[row], idx.t_decided[row], idx.steps[row],
                     idx.rejected[row]) == (tr.verdict, tr.reason, tr.t_decided, tr.steps,

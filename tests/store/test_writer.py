@@ -51,7 +51,8 @@ def test_many_background_writes_read_back_whole(tmp_path, monkeypatch):
         for row in range(20):
             t, x, r = rd.samples(row)
             assert t.size == 3 + row
-            assert np.all(x == float(row)) and np.all(r == float(row))
+            q = g.attrs["quanta"][-1]               # log r on its grid: relative error
+            assert np.all(x == float(row)) and np.allclose(r, float(row), rtol=q, atol=0)
 
 
 def test_a_failed_background_write_raises_at_flush_and_indexes_nothing(tmp_path, monkeypatch):
