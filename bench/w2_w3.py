@@ -5,7 +5,7 @@ bisection to 1e-3) and its variations (rays, step, --refine, t_end, converged_be
 --count-undecided); W3 the 101 x 101 grid of the constant family (fig:DOA_pixel_const).
 Every run is one `roa scan` process (the command is recorded with the result, so anyone can
 rerun it), timed from outside (wall, CPU, peak RSS of that process); its run file is read,
-measured and deleted (the full scan with float64 samples is ~1.7 GB). Variations that have no
+measured and deleted (the full scan is about 210 MB). Variations that have no
 command-line option get a derived study file: studies/swing.yaml with exactly one line
 replaced (the replacement is recorded too).
 
@@ -176,7 +176,7 @@ def analyse(path) -> dict:
                    "trajectories": len(idx),
                    "verdicts": {str(v): int(np.sum(idx.verdict == v))
                                 for v in np.unique(idx.verdict)},
-                   "samples": int(g["samples/r"].shape[0])}
+                   "samples": int(g["traj/n_samples"][...].sum())}
             if nc.any():
                 j = np.flatnonzero(nc)[np.argmin(idx.norm[nc])]
                 fam["argmin"] = {"p": [float(v) for v in idx.p[j]], "norm": float(idx.norm[j]),

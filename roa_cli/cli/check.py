@@ -38,7 +38,9 @@ def check(run, quick, as_json):
                        f"that run flushed")
         click.echo(f"groups: {', '.join(out['groups']) or 'none'}")
         for name, s in out["trajectory_sets"].items():
-            v = ", ".join(f"{k} {n}" for k, n in s["verdicts"].items())
+            v = ", ".join(f"{k} {n}" for k, n in s.get("verdicts", {}).items()) or "none"
+            if "trajectories" not in s:
+                continue
             click.echo(f"  {name}: {s['trajectories']} trajectories ({v}), {s['samples']} "
                        f"samples in {s['blocks']} blocks, {s['stored_bytes'] / 1e6:.1f} MB"
                        + (f"; {s['orphan_pieces']} orphan pieces ({s['orphan_samples']} "

@@ -22,6 +22,7 @@ import errno
 import fcntl
 import json
 import os
+import resource
 import socket
 import sys
 from typing import Iterator
@@ -44,19 +45,25 @@ FLUSH_RESERVE = 256 * 1024
 
 
 def reserve(f: h5py.File, nbytes: int) -> None:
-    """Make sure the file can grow by ``nbytes`` before HDF5 writes them (posix_fallocate
-    past its end): a full disk or a file size limit then fails here, with the file of the
-    last flush intact, and never halfway through a flush (which would leave a superblock
-    that points past the end of the file)."""
+    """Make sure the file can grow by ``nbytes`` before HDF5 writes them: the file size limit
+    (``ulimit -f``) and the free space of its file system. A full disk or the limit then
+    fails here, with the file of the last flush intact, and never halfway through a flush
+    (which would leave a superblock that points past the end of the file)."""
     fd = _FDS.get(f.filename)
     if fd is None:
         return
-    end = max(os.fstat(fd).st_size, int(f.id.get_filesize()))
-    try:
-        os.posix_fallocate(fd, 0, end + int(nbytes))
-    except OSError as exc:
-        raise StoreWriteError(f"cannot write {f.filename}: {exc.strerror} ({nbytes} more "
-                              f"bytes needed); it keeps what was flushed before") from None
+    end = max(os.fstat(fd).st_size, int(f.id.get_filesize())) + int(nbytes)
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    st = os.fstatvfs(fd)
+    free = st.f_bavail * st.f_frsize
+    if soft != resource.RLIM_INFINITY and end > soft:
+        why = f"the file size limit ({soft} bytes, ulimit -f) would be exceeded"
+    elif nbytes > free:
+        why = f"no space left on the device ({free} bytes free, {nbytes} needed)"
+    else:
+        return
+    raise StoreWriteError(f"cannot write {f.filename}: {why}; it keeps what was flushed "
+                          f"before")
 
 
 def flush(f: h5py.File) -> None:

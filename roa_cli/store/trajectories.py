@@ -41,7 +41,7 @@ _SAMPLE_CHUNK = 1 << 14           # rows per chunk of a sample block
 GZIP_LEVEL = 4                    # of the sample blocks (docs/hdf5-layout.md, File size)
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
-_WRITE_SAMPLES = 1 << 18          # pieces collected before one write of samples/x and samples/r
+_WRITE_SAMPLES = 1 << 18          # pieces collected before one block write (encoded)
 _POOL_MIN = 1 << 16               # smallest staging buffer (samples)
 ORPHAN = -(1 << 62)               # pieces/traj of samples whose trajectory was never decided
 CODEC = "roa-delta/1"             # roa_cli.store.codec

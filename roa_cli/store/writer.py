@@ -1,9 +1,9 @@
 """The background writer: one thread that writes the sample pools of run files (issue 8 part 3).
 
-Writing a trajectory set's samples (``samples/x``, ``samples/r``: most of a run file's bytes)
-is a copy into the page cache during which h5py releases the GIL. Done in one background
-thread, it overlaps the next chunk's kernel call, norms and staging instead of following them
-(W2 and W3 spend 3 to 6 s in these writes, docs/profile.md). The rules that keep a run file
+Encoding a trajectory set's samples and writing them as compressed blocks (``samples/``,
+most of a run file's bytes; numpy and h5py's gzip release the GIL for most of it) runs in one
+background thread, overlapping the next chunk's kernel call, norms and staging instead of
+following them. The rules that keep a run file
 consistent (docs/hdf5-layout.md) are unchanged:
 
 - one writer: every sample write of the process goes through this one thread, in the order

@@ -50,6 +50,21 @@ def _contents(path) -> dict:
     return out
 
 
+def _wait_for_rounds(path, rounds: int, timeout: float = 300.0) -> None:
+    """Until the file being written has flushed ``rounds`` rounds (read without a lock; a read
+    that meets a flush in progress is retried)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            with h5py.File(path, "r", locking=False) as f:
+                if f["scan"].attrs.get("rounds_completed", 0) >= rounds:
+                    return
+        except (OSError, KeyError):
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"{path}: no {rounds} rounds after {timeout} s")
+
+
 def _same(a, b) -> bool:
     return all(np.array_equal(u, v) if isinstance(u, np.ndarray) else u == v
                for u, v in zip(a, b))
@@ -104,7 +119,7 @@ def test_sigterm_exits_143_and_keeps_every_decided_trajectory(tmp_path, referenc
     _, wall, ref = reference
     path = tmp_path / "term.h5"
     p = _start(path)
-    time.sleep(0.6 * wall)
+    _wait_for_rounds(path, 2)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 143, err
@@ -168,7 +183,8 @@ def test_resume_after_a_stop_ends_with_the_rows_of_an_unstopped_run(tmp_path, re
     rng = np.random.default_rng(1 if how == "kill" else 2)
     path = tmp_path / "r.h5"
     p = _start(path)
-    time.sleep(rng.uniform(0.25, 0.5) * wall)
+    _wait_for_rounds(path, 1)
+    time.sleep(rng.uniform(0.0, 0.2) * wall)
     p.send_signal(signal.SIGKILL if how == "kill" else signal.SIGTERM)
     p.communicate()
     if not path.exists() or path.stat().st_size == 0:
