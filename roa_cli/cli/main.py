@@ -24,6 +24,7 @@ COMMANDS = {
     "secondary": "roa_cli.cli.secondary:secondary",
     "compare": "roa_cli.cli.compare:compare",
     "sweep": "roa_cli.cli.sweep:sweep",
+    "lower": "roa_cli.cli.lower:lower",
     "check": "roa_cli.cli.check:check",
 }
 
@@ -45,6 +46,8 @@ SUMMARIES = {
     "compare": "Bounds of several run files (systems or configurations) side by side.",
     "sweep": "Bounds on the radius of attraction at every value of the study's sweep "
              "parameter.",
+    "lower": "A lower bound R_check <= R_X from a Lyapunov-Krasovskii functional of "
+             "complete type; results go to RUN.h5 (group /lower).",
     "check": "Verify RUN.h5 (tables, pieces, blocks, every sample decodes) and say what it "
              "holds.",
 }

@@ -12,7 +12,9 @@ the combined bound is the smallest *verified* one:
 - ``limit-cycle``: min_t ||x_t^LC||_X of each periodic orbit at the target (sec:BifApproach);
   verified when its collocation converged and its simulation check does not disagree;
 - ``equilibria``: the distance of the nearest other equilibrium (prop:invSet_notInDOA);
-  always verified (Newton residual).
+  always verified (Newton residual);
+- ``stability``: 0 where x_e is not exponentially stable at the study's parameters (a
+  characteristic root with Re > 0): R_X = 0, and no other row is the answer.
 
 A bound that was not found is None (the paper's inf of the empty set), never a made-up number.
 """
@@ -26,7 +28,8 @@ import h5py
 
 from roa_cli.report import read
 
-SOURCES = ("primary", "secondary", "secondary-refined", "limit-cycle", "equilibria")
+SOURCES = ("stability", "primary", "secondary", "secondary-refined", "limit-cycle",
+           "equilibria")
 #: the keys of the contract's ``report`` JSON ``sources`` (docs/study-format.md, section 3)
 CONTRACT_SOURCES = {"primary": ("primary",), "secondary": ("secondary", "secondary-refined"),
                     "limit_cycle": ("limit-cycle",), "equilibria": ("equilibria",)}
@@ -58,6 +61,7 @@ class BoundTable:
     rows: list[Bound]
     absent: dict[str, str]        # source -> why there is nothing (the command to run)
     target: Optional[dict] = None  # {parameter: value} the bifurcation target, if any
+    lower: Optional[object] = None  # roa_cli.store.lower.StoredLower: R_check <= R_X
 
     def best(self, sources=SOURCES) -> Optional[Bound]:
         """The smallest verified bound among ``sources`` (None if there is none)."""
@@ -85,22 +89,42 @@ class BoundTable:
                 "attained_by": None if best is None else {"source": best.source,
                                                           "name": best.name,
                                                           **best.attained_by},
+                "x_e_unstable": next((b.attained_by for b in self.rows
+                                      if b.source == "stability"), None),
                 "study": self.study, "norm": self.space,
                 "bounds": [b.to_json() for b in self.rows],
-                "absent": dict(self.absent)}
+                "absent": dict(self.absent),
+                "R_check": None if self.lower is None else self.lower.R_check,
+                "lower": None if self.lower is None else {
+                    "R_check": self.lower.R_check, "certified": self.lower.certified,
+                    "method": self.lower.method, "r": self.lower.r,
+                    "alpha1": self.lower.alpha1, "alpha2": self.lower.alpha2,
+                    "ratio_to_R_hat": (self.lower.R_check / best.value
+                                       if best is not None and best.value else None)}}
+
+
+def _loose(fam: read.PrimaryFamily) -> str:
+    """'; 3 failed and 2 undecided below it (not established there)' or ''."""
+    if not fam.below:
+        return ""
+    parts = " and ".join(f"{n} {v}" for v, n in sorted(fam.below.items()))
+    low = "" if fam.below_min is None else f" from norm {fam.below_min:.4g}"
+    return f"; {parts} below it{low}: not established there"
 
 
 def _primary_rows(prim: read.Primary) -> list[Bound]:
     rows = []
     for fam in prim.families:
         if fam.R_hat is None:
+            counts = ", ".join(f"{n} {v}" for v, n in sorted(fam.counts.items()))
             rows.append(Bound("primary", fam.name, None, False,
-                              f"no non-convergent function among {fam.simulated} simulated"))
+                              f"no non-convergent function among {fam.simulated} simulated "
+                              f"({counts})"))
             continue
         ok = fam.argmin_verdict in ("diverged", "escaped")
         status = (f"simulated: {fam.argmin_verdict}" if ok else
                   f"simulated: {fam.argmin_verdict} (counted by the plain rule r(t_num) >= "
-                  "delta_num, not verified)")
+                  "delta_num, not verified)") + _loose(fam)
         rows.append(Bound("primary", fam.name, fam.R_hat, ok, status,
                           {"p": fam.argmin_p, "trajectory": fam.argmin_row,
                            "verdict": fam.argmin_verdict}))
@@ -143,13 +167,35 @@ def _orbit_rows(orb: read.Orbits) -> list[Bound]:
 
 
 def _equilibrium_rows(eq: read.Equilibria) -> list[Bound]:
+    search = ""
+    if eq.found is not None:
+        search = f"; {eq.found} equilibria found from {eq.starts} Newton starts"
+        if eq.unseen_share is not None and eq.unseen_share > 0.05:
+            search += (f", an estimated {eq.unseen_share:.0%} of further starts would find "
+                       f"one not listed: a closer one may be missing")
     if not eq.others:
         return [Bound("equilibria", "other equilibria", None, False,
-                      "no other equilibrium in the search box")]
+                      "no other equilibrium in the search box" + search)]
     o = eq.others[0]
+    kind = {True: "stable", False: "unstable", None: "stability not computed"}[o.stable]
     return [Bound("equilibria", "nearest other equilibrium", o.distance, True,
-                  f"Newton; {'stable' if o.stable else 'unstable'} equilibrium",
+                  f"Newton; {kind} equilibrium{search}",
                   {"x": [float(v) for v in o.x], eq.parameter: eq.target})]
+
+
+def _stability_rows(study) -> list[Bound]:
+    """R_X = 0 where x_e is not exponentially stable at the study's parameters (its
+    linearisation has a root with Re > 0): that row is the answer, whatever else was found."""
+    from roa_cli.equilibrium import deviation_system
+
+    system, x_e = deviation_system(study)
+    stab = x_e.stability
+    if not system.K or stab is None or stab.stable:
+        return []
+    return [Bound("stability", "x_e unstable", 0.0, True,
+                  f"linearisation: rightmost characteristic root {stab.root_text()}, "
+                  f"{stab.unstable} with Re > 0: x_e is not attractive, R_X = 0",
+                  {"rightmost": stab.to_json()["rightmost"], "x_e": list(map(float, x_e.x))})]
 
 
 def collect(f: h5py.File) -> BoundTable:
@@ -158,7 +204,7 @@ def collect(f: h5py.File) -> BoundTable:
 
     study = stored_study(f)
     absent = {}
-    rows: list[Bound] = []
+    rows: list[Bound] = _stability_rows(study)
     prim = read.read_primary(f)
     if prim is None:
         absent["primary"] = "no /scan group (run `roa scan STUDY -o RUN.h5`)"
@@ -183,4 +229,7 @@ def collect(f: h5py.File) -> BoundTable:
     else:
         rows += _equilibrium_rows(eq)
     target = None if eq is None else {eq.parameter: eq.target}
-    return BoundTable(study.name, study.norm.space, rows, absent, target)
+    from roa_cli.store.lower import read_lower
+
+    low = read_lower(f)     # no /lower group: the table shows no R_check (roa lower)
+    return BoundTable(study.name, study.norm.space, rows, absent, target, low)

@@ -18,6 +18,7 @@ from typing import Optional
 import h5py
 import numpy as np
 
+from roa_cli.scan.bounds import family_bound
 from roa_cli.store.trajectories import SampleReader, read_index
 
 
@@ -75,6 +76,9 @@ class PrimaryFamily:
     argmin_verdict: Optional[str]
     simulated: int
     counts: dict
+    #: failed / undecided trajectories below R_hat (roa_cli.scan.bounds.FamilyBound.below)
+    below: dict = field(default_factory=dict)
+    below_min: Optional[float] = None
 
 
 @dataclass
@@ -105,12 +109,16 @@ def read_primary(f: h5py.File) -> Optional[Primary]:
         row = int(s.attrs.get("R_hat_argmin_trajectory", -1))
         row_ok = r is not None and 0 <= row < verdict.size
         p = [float(v) for v in np.asarray(s.attrs.get("R_hat_argmin_p", []))] if row_ok else None
+        loose = family_bound(name, np.zeros((verdict.size, 0)), s["traj/norm"][...],
+                             np.array([codes[c] for c in verdict], dtype=object),
+                             bool(g.attrs.get("count_undecided", False)))
         fams.append(PrimaryFamily(
             name=name, params=_texts(s.attrs.get("params")), states=_texts(s.attrs.get("states")),
             phi=_texts(s.attrs.get("phi")), R_hat=r, argmin_p=p,
             argmin_row=row if row_ok else None,
             argmin_verdict=codes[int(verdict[row])] if row_ok else None,
-            simulated=int(verdict.size), counts=counts))
+            simulated=int(verdict.size), counts=counts, below=loose.below,
+            below_min=loose.below_min))
     return Primary(fams, bool(g.attrs.get("count_undecided", False)),
                    _num(g.attrs.get("last_wall_seconds")))
 
@@ -283,7 +291,7 @@ def _along_ray(idx, ray: int, pss: int, count: int) -> list[int]:
 class OtherEquilibrium:
     x: np.ndarray
     distance: float
-    stable: bool
+    stable: Optional[bool]
 
 
 @dataclass
@@ -296,6 +304,11 @@ class Equilibria:
     others: list[OtherEquilibrium]
     x_interest: np.ndarray
     stable_interest: Optional[bool]
+    #: equilibria found (the one of interest included), Newton starts, and the Good-Turing
+    #: share of further box starts that would find one not listed (None: not stored)
+    found: Optional[int] = None
+    starts: Optional[int] = None
+    unseen_share: Optional[float] = None
 
 
 def read_equilibria(f: h5py.File) -> Optional[Equilibria]:
@@ -306,14 +319,18 @@ def read_equilibria(f: h5py.File) -> Optional[Equilibria]:
     oi = e["of_interest"][...].astype(bool)
     x = e["x"][...]
     dist = e["distance"][...]
-    stable = e["stable"][...].astype(bool)
-    others = [OtherEquilibrium(x[i], float(dist[i]), bool(stable[i]))
-              for i in np.flatnonzero(~oi)]
+    code = e["stable"][...].astype(int)          # 1 stable, 0 unstable, 2 roots not computed
+    stable = [None if c == 2 else bool(c) for c in code]
+    others = [OtherEquilibrium(x[i], float(dist[i]), stable[i]) for i in np.flatnonzero(~oi)]
     others.sort(key=lambda o: o.distance)
+    found = e.attrs.get("found")
     return Equilibria(_text(g.attrs.get("parameter", "")), float(g.attrs.get("target", math.nan)),
                       _num(g.attrs.get("R_hat_EQ")), others,
                       np.asarray(g.attrs.get("x_interest", x[oi][0] if oi.any() else [])),
-                      bool(stable[oi][0]) if oi.any() else None)
+                      stable[int(np.flatnonzero(oi)[0])] if oi.any() else None,
+                      found=None if found is None else int(found),
+                      starts=None if e.attrs.get("starts") is None else int(e.attrs["starts"]),
+                      unseen_share=_num(e.attrs.get("unseen_share")))
 
 
 @dataclass

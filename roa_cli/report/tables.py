@@ -47,9 +47,20 @@ def bound_table(table, title: str = "") -> str:
     best = table.best()
     if best is None:
         lines.append("R_hat = none (no verified bound in the file)")
+    elif best.source == "stability":
+        lines.append(f"R_X = 0: x_e is not exponentially stable at the study's parameters "
+                     f"({best.status.split(': ', 1)[1].split(',')[0]}); no other bound is "
+                     f"the answer")
     else:
         lines.append(f"R_hat = {best.value:.6g}: the smallest verified bound, from {best.source} "
                      f"({best.name}{', ' + _attained(best) if _attained(best) else ''})")
+    low = table.lower
+    if low is not None:
+        kind = "certified" if low.certified else "floating point"
+        hi = "inf" if best is None else f"{best.value:.6g}"
+        ratio = "" if best is None else f", R_check / R_hat = {low.R_check / best.value:.3g}"
+        lines.append(f"R_X in [R_check, R_hat] = [{low.R_check:.6g}, {hi}] (R_check from roa "
+                     f"lower, {kind}{ratio})")
     for src, why in table.absent.items():
         lines.append(f"  absent: {src}: {why}")
     return "\n".join(lines)
