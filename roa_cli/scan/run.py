@@ -206,8 +206,8 @@ class Scanner:
             if verdict is None:
                 verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
             flags[req_pos] = verdict in counted
-        for s in self.sets:
-            s.flush(durable=False)
+        for s in self.sets:         # the samples' write overlaps the next round
+            s.flush(durable=False, wait=False)
         self.rounds += 1
         self.group.attrs["rounds_completed"] = self.rounds
         return flags
@@ -221,6 +221,9 @@ class Scanner:
             sch.update(reqs, flags)
             self.write_rays(sch, pass_id, label)
             self.write_bounds()
+        for s in self.sets:             # the pass complete in the file and in index()
+            s.flush(durable=False)
+        self.write_bounds()
 
     # -- results -----------------------------------------------------------------------------
     def write_rays(self, sch, pass_id: int, label: str) -> None:

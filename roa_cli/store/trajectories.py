@@ -38,7 +38,7 @@ from roa_cli.store.runfile import TEXT
 CODES = {name: i for i, name in enumerate(VERDICTS)}
 _CHUNK = 4096
 _SAMPLE_CHUNK = 1 << 14           # rows per chunk of a sample block
-GZIP_LEVEL = 4                    # of the sample blocks (docs/hdf5-layout.md, File size)
+GZIP_LEVEL = 1                    # of the sample blocks (docs/hdf5-layout.md, File size)
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 _WRITE_SAMPLES = 1 << 18          # pieces collected before one block write (encoded)
@@ -292,6 +292,7 @@ class TrajectorySet:
         self.rows: dict[int, int] = {}       # batch id -> trajectory row (assigned at verdict)
         self.verdict_of: dict[int, str] = {}  # batch id -> verdict, for the scheme's feedback
         self.pending_rows: list[dict] = []
+        self._held: list[dict] = []          # decided rows whose samples are being written
         self._slots = _Slots()
         # the staging pool of buffered samples and its segments (pool order = arrival order)
         self._pool_x = np.empty((0, n))
@@ -434,7 +435,7 @@ class TrajectorySet:
         r_min, k_min = self._slots.rmin[slots].copy(), self._slots.kmin[slots].copy()
         self._slots.rmin[slots] = np.inf
         self._slots.kmin[slots] = -1
-        first = self.count + len(self.pending_rows)
+        first = self.count + len(self._held) + len(self.pending_rows)
         for i, tid in enumerate(ids):
             self.verdict_of[tid] = verdicts[i]
             self.rows[tid] = first + i
@@ -527,11 +528,11 @@ class TrajectorySet:
         self._out_x, self._out_r = ox, orr
 
     # ---- writing ---------------------------------------------------------------------------
-    def _write_pieces(self) -> None:
+    def _write_pieces(self) -> bool:
         """Encode and write the gathered pieces as new blocks, in the background writer; their
         pieces/ rows follow at the next flush (which waits for the write first)."""
         if not self._out_pieces:
-            return
+            return False
         k = self._out_len
         self._wait_write()                  # one write at a time
         x, r = self._out_x[:k].copy(), self._out_r[:k].copy()
@@ -543,6 +544,7 @@ class TrajectorySet:
         self._unindexed.append((tids, k0, counts, self._write_job))
         self._out_pieces = []
         self._out_len = 0
+        return True
 
     def _write_blocks(self, x: np.ndarray, r: np.ndarray, counts: np.ndarray, k0s: np.ndarray,
                       first: int):
@@ -562,12 +564,8 @@ class TrajectorySet:
             inner = cut_k[(cut_k >= k0) & (cut_k < k0 + c - 1)] + 1 - k0
             for a, b in zip(np.concatenate(([0], inner)), np.concatenate((inner, [c]))):
                 a, b = int(a), int(b)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    v = np.column_stack((x[at + a:at + b], np.log(r[at + a:at + b])))
-                d, head, res = codec.encode(v, self.quanta)
-                if d == codec.RAW:          # raw pieces keep r itself (r = 0, NaN ...)
-                    v[:, -1] = r[at + a:at + b]
-                    res = np.ascontiguousarray(v).view(np.uint64)
+                d, head, res = codec.encode_samples(x[at + a:at + b], r[at + a:at + b],
+                                                    self.quanta)
                 main, exc = codec.split(res, d)
                 w = 0 if main.dtype == np.uint8 else 1
                 start, xstart = filled[w], filled[2]
@@ -618,21 +616,29 @@ class TrajectorySet:
         self._len[key] = n0 + len(values)
         return n0
 
-    def flush(self, durable: bool = True) -> None:
+    def flush(self, durable: bool = True, wait: bool = True) -> None:
         """Write everything decided so far (call at the end of each round); ``durable``
-        also flushes the HDF5 file to disk. A failed write (a full disk) is a
-        StoreWriteError."""
+        also flushes the HDF5 file to disk. ``wait=False``: do not wait for the samples
+        just submitted to the writer; the rows whose samples they are follow at the next
+        flush (so the write overlaps the next round's integration). A failed write (a full
+        disk) is a StoreWriteError."""
         try:
-            self._flush(durable)
+            self._flush(durable, wait)
         except OSError as exc:
             raise StoreWriteError(f"cannot write {self.g.file.filename}: {exc}; the file "
                                   f"keeps what was flushed before") from None
 
-    def _flush(self, durable: bool) -> None:
-        self._write_pieces()
-        self._wait_write()      # pieces/ rows only for samples that are in the file
-        if self.pending_rows:
-            rows = self.pending_rows
+    def _flush(self, durable: bool, wait: bool = True) -> None:
+        submitted = self._write_pieces()    # (after the previous write has finished)
+        if wait or self._write_job is None or self._write_job.done():
+            self._wait_write()  # pieces/ rows only for samples that are in the file
+            rows, self._held = self._held + self.pending_rows, []
+        elif submitted:         # the held rows' samples are written: the new rows wait
+            rows, self._held = self._held, self.pending_rows
+        else:                   # still in flight: every row waits
+            rows, self._held = [], self._held + self.pending_rows
+        self.pending_rows = []
+        if rows:
             self._append_ds("p", np.array([r["p"] for r in rows]).reshape(len(rows), self.m))
             for key, name in _ROW_FIELDS:
                 self._append_ds(name, np.array([r[key] for r in rows]))
@@ -640,18 +646,18 @@ class TrajectorySet:
             if self._index is not None:
                 self._index = _extend_index(self._index, rows)
             self.count += len(rows)
-            self.pending_rows = []
-        if self._unindexed:
+        finished = [u for u in self._unindexed if u[3].done()]
+        self._unindexed = [u for u in self._unindexed if not u[3].done()]
+        if finished:
             # a piece points at its row only once that row is in the file; pieces of
             # trajectories not yet decided carry the provisional id -1 - batch id until then,
             # so an interrupt leaves no piece pointing at a row that a later append would reuse
             done = []
-            for t, _, _, job in self._unindexed:
+            for t, _, _, job in finished:
                 parent, *rest = job.result()
                 done.append((t[parent], *rest))
             (tids, k0, counts, blocks, starts, orders, xblocks, xstarts, xcounts,
              heads) = (np.concatenate(v) for v in zip(*done))
-            self._unindexed = []
             trajs = np.array([self.rows.get(int(t), self.count) for t in tids], dtype=np.int64)
             late = trajs >= self.count
             trajs[late] = -1 - tids[late]

@@ -114,3 +114,30 @@ def test_the_plain_h5py_recipe_of_the_layout_doc_reads_what_the_reader_reads(tmp
         assert set(g["pieces/order"][...]) & {-1} and g["pieces/xcount"][...].sum() > 0
         for j in range(g["pieces/traj"].shape[0]):
             np.testing.assert_array_equal(ns["piece"](g, j), rd.columns(j))
+
+
+@pytest.mark.parametrize("c", [1, 2, 5, 6, 7, 300])
+def test_the_compiled_encoder_gives_the_numpy_encoders_integers(c):
+    rng = np.random.default_rng(c)
+    t = np.arange(c) * 0.05
+    v = np.column_stack((np.sin(t) + rng.normal(0, 1e-7, c), np.exp(-t), np.cos(3 * t)))
+    q = np.array([2.0 ** -26, 2.0 ** -26, 2.0 ** -12])
+    a = codec.encode(v, q)
+    b = codec._encode_numpy(v, q)
+    assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+    v[c // 2, 1] = np.nan
+    assert codec.encode(v, q)[0] == codec._encode_numpy(v, q)[0] == codec.RAW
+
+
+def test_encode_samples_and_split_agree_with_their_numpy_forms():
+    t = np.arange(400) * 0.05
+    x = np.column_stack((np.sin(t), 2 * np.cos(t)))
+    r = np.abs(np.sin(t)) + 0.5
+    r[200] = 5.0                                   # a kink: escaped values
+    q = np.array([2.0 ** -26, 2.0 ** -26, 2.0 ** -12])
+    d, head, res = codec.encode_samples(x, r, q)
+    d2, head2, res2 = codec._encode_numpy(np.column_stack((x, np.log(r))), q)
+    assert d == d2 and np.array_equal(head, head2) and np.array_equal(res, res2)
+    main, exc = codec.split(res, d)
+    assert exc.size and np.array_equal(codec.join(main, exc), res)
+    assert codec.encode_samples(x, np.zeros_like(r), q)[0] == codec.RAW     # log 0
