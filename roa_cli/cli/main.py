@@ -25,6 +25,7 @@ COMMANDS = {
     "compare": "roa_cli.cli.compare:compare",
     "sweep": "roa_cli.cli.sweep:sweep",
     "lower": "roa_cli.cli.lower:lower",
+    "check": "roa_cli.cli.check:check",
 }
 
 #: the first sentence of each command's help, which ``roa --help`` lists without importing
@@ -47,6 +48,8 @@ SUMMARIES = {
              "parameter.",
     "lower": "A lower bound R_check <= R_X from a Lyapunov-Krasovskii functional of "
              "complete type; results go to RUN.h5 (group /lower).",
+    "check": "Verify RUN.h5 (tables, pieces, blocks, every sample decodes) and say what it "
+             "holds.",
 }
 
 
@@ -99,5 +102,5 @@ def main():
     equation (Scholl, Hagenmeyer, Groell: norm-based domains of attraction).
 
     Every command takes --json (one JSON object on stdout) and exits 0 on success, 1 on a
-    failed run, 2 on bad input, 130 when interrupted.
+    failed run, 2 on bad input, 130 when interrupted (SIGINT), 143 when stopped by SIGTERM.
     """

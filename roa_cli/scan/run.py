@@ -9,6 +9,7 @@ the same file adds to them).
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -19,13 +20,12 @@ from roa_cli.dde.solve import SolveOptions, integrate
 from roa_cli.errors import InputError, StudyError
 from roa_cli.scan import scheme as schemes
 from roa_cli.scan.bounds import FamilyBound, counted_verdicts, family_bound, overall
+from roa_cli.store import runfile
 from roa_cli.store.runfile import open_run
 from roa_cli.store.trajectories import TrajectorySet
 
 log = logging.getLogger(__name__)
 
-#: finished rounds reach the disk at least this often (seconds) even if the process is killed
-FLUSH_SECONDS = 10.0
 
 
 @dataclass
@@ -139,8 +139,8 @@ class ScanResult:
 class Scanner:
     """Runs schemes against an open run file."""
 
-    def __init__(self, ctx: ScanContext, f, float32=False, count_undecided=False,
-                 backend=None, progress=None):
+    def __init__(self, ctx: ScanContext, f, count_undecided=False, backend=None,
+                 progress=None):
         self.ctx = ctx
         self.f = f
         self.count_undecided = count_undecided
@@ -149,15 +149,14 @@ class Scanner:
         g = f.require_group("scan")
         g.attrs["description"] = "primary initial functions (sec:primary) and their trajectories"
         self.group = g
-        st = ctx.system.states
-        self.sets = [TrajectorySet(g.require_group(spec.name), ctx.system.n, len(fam.params),
-                                   ctx.options.output_step, float32, st, fam.params)
+        self.sets = [TrajectorySet.for_system(g.require_group(spec.name), ctx.system,
+                                              ctx.options, fam.params)
                      for spec, fam in zip(ctx.specs, ctx.families)]
         for spec, s in zip(ctx.specs, self.sets):
             s.g.attrs["phi"] = [str(t) for t in (spec.phi_text or ())]
             s.g.attrs["kind"] = "basis" if spec.basis is not None else "expression"
         self.next_id = 0
-        self._flushed = time.monotonic()
+        self.replay: dict = {}      # see resume_from
         self.rounds = 0
         self.simulated = 0
 
@@ -171,30 +170,45 @@ class Scanner:
         ids = self.next_id + np.arange(len(requests))     # batch id of request i
         self.next_id += len(requests)
         kwargs = {} if self.backend is None else {"backend": self.backend}
-        # one engine batch per family: a trajectory's numbers depend only on its own initial
-        # function (tables with the family's fixed nodes, its own breakpoints), never on
-        # which other families share the round
+        known = {}                  # request index -> verdict stored by the run being resumed
+        if self.replay:
+            for i, r in enumerate(requests):
+                v = self.replay.get(_replay_key(r.family, pass_id, self.rounds, r.p))
+                if v is not None:
+                    known[i] = v
+        # one engine batch per family (and per slice of max_batch rows, as integrate slices
+        # a large batch): a trajectory's numbers depend only on its own initial function
+        # (tables with the family's fixed nodes, its own breakpoints), never on which other
+        # families share the round; a resumed round simulates only what was not stored, in
+        # the slices of the run it continues, so its rows come in the same order
+        B = max(1, ctx.options.max_batch)
         for k in np.unique(fam_idx):
-            pos = np.flatnonzero(fam_idx == k)
-            P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
-            table = ctx.families[k].table(P, nodes_per_unit=ctx.nodes_per_unit[k])
-            norms = ctx.families[k].norms(P, ctx.norm)
-            reqs = [requests[i] for i in pos]
-            self.sets[k].expect(ids[pos], [r.p for r in reqs], norms,
-                                np.full(pos.size, pass_id), [r.ray for r in reqs],
-                                np.full(pos.size, self.rounds), [r.modulus for r in reqs])
-            integrate(ctx.system, table, ctx.options, ctx.norm, sink=self.sets[k],
-                      ids=ids[pos], progress=self.progress, **kwargs)
+            fam_pos = np.flatnonzero(fam_idx == k)
+            for s0 in range(0, fam_pos.size, B):
+                pos = np.array([i for i in fam_pos[s0:s0 + B] if i not in known], dtype=int)
+                if pos.size == 0:
+                    continue
+                P = np.array([requests[i].p for i in pos], dtype=float).reshape(pos.size, -1)
+                table = ctx.families[k].table(P, nodes_per_unit=ctx.nodes_per_unit[k])
+                norms = ctx.families[k].norms(P, ctx.norm)
+                reqs = [requests[i] for i in pos]
+                self.sets[k].expect(ids[pos], [r.p for r in reqs], norms,
+                                    np.full(pos.size, pass_id), [r.ray for r in reqs],
+                                    np.full(pos.size, self.rounds), [r.modulus for r in reqs])
+                integrate(ctx.system, table, ctx.options, ctx.norm, sink=self.sets[k],
+                          ids=ids[pos], progress=self.progress, **kwargs)
+                self.simulated += int(pos.size)
         order = np.arange(len(requests))
         counted = counted_verdicts(self.count_undecided)
         flags = np.zeros(len(requests), dtype=bool)
         for j, req_pos in enumerate(order):
-            verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
+            verdict = known.get(int(req_pos))
+            if verdict is None:
+                verdict = self.sets[fam_idx[req_pos]].verdict_of.pop(int(ids[j]))
             flags[req_pos] = verdict in counted
-        for s in self.sets:
-            s.flush(durable=False)
+        for s in self.sets:         # the samples' write overlaps the next round
+            s.flush(durable=False, wait=False)
         self.rounds += 1
-        self.simulated += len(requests)
         self.group.attrs["rounds_completed"] = self.rounds
         return flags
 
@@ -207,6 +221,9 @@ class Scanner:
             sch.update(reqs, flags)
             self.write_rays(sch, pass_id, label)
             self.write_bounds()
+        for s in self.sets:             # the pass complete in the file and in index()
+            s.flush(durable=False)
+        self.write_bounds()
 
     # -- results -----------------------------------------------------------------------------
     def write_rays(self, sch, pass_id: int, label: str) -> None:
@@ -252,19 +269,36 @@ class Scanner:
         self.group.attrs["R_hat_description"] = (
             "min norm of simulated non-convergent primary functions (def:hat_R_X); NaN: none "
             "found; verdicts counted: " + ", ".join(counted_verdicts(self.count_undecided)))
-        # an HDF5 flush costs about a second on a large file: make finished rounds durable at
-        # most every FLUSH_SECONDS (Ctrl-C closes the file cleanly and keeps every round)
-        now = time.monotonic()
-        if now - self._flushed >= FLUSH_SECONDS:
-            self.f.flush()
-            self._flushed = now
+        runfile.flush(self.f)   # every finished round is durable (docs/hdf5-layout.md)
         return bounds
+
+    def resume_from(self, passes) -> None:
+        """Replay the stored verdicts of passes ``passes`` (a stopped run being resumed): a
+        request of the same family, pass, round and parameters is not simulated again."""
+        for k, s in enumerate(self.sets):
+            idx = s.index()
+            for row in np.flatnonzero(np.isin(idx.pass_, list(passes))):
+                key = _replay_key(k, int(idx.pass_[row]), int(idx.round[row]), idx.p[row])
+                self.replay[key] = str(idx.verdict[row])
+
+    def keep_decided(self) -> None:
+        """After an interrupt (at a checkpoint, roa_cli.stop): write every trajectory decided
+        so far and the bounds they give."""
+        for s in self.sets:
+            s.flush(durable=False)
+        self.write_bounds()
+
+
+def _replay_key(family: int, pass_id: int, round_: int, p) -> tuple:
+    return (int(family), int(pass_id), int(round_), np.asarray(p, dtype=float).tobytes())
 
 
 def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False,
-             lookahead=1, count_undecided=False, float32=False, backend=None,
-             solver_overrides=None, progress=None, grid=None) -> ScanResult:
-    """Run the study's scan into ``path`` (created or added to)."""
+             lookahead=1, count_undecided=False, backend=None,
+             solver_overrides=None, progress=None, grid=None, resume=False) -> ScanResult:
+    """Run the study's scan into ``path`` (created or added to). ``resume``: continue the
+    stopped scan of the same command in ``path`` (its stored verdicts are replayed, what
+    it had not decided is simulated), ending with the rows an unstopped run writes."""
     if study.scan is None:
         raise StudyError("the study has no 'scan' section; roa scan needs one",
                          file=study.source_path, key="scan")
@@ -276,60 +310,93 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
         log.warning("%s", w)
     t0 = time.perf_counter()
     with open_run(path, study) as f:
-        sc = Scanner(ctx, f, float32, count_undecided, backend, progress)
-        _check_solver(f["scan"], ctx.options, path)
+        sc = Scanner(ctx, f, count_undecided, backend, progress)
+        try:
+            return _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead,
+                             grid, resume, warnings)
+        except KeyboardInterrupt:
+            sc.keep_decided()
+            raise
+
+
+def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, grid, resume,
+              warnings):
+    """run_scan's passes on the open file."""
+    _check_solver(f["scan"], ctx.options, path)
+    nrays = int(rays or spec.rays)
+    record = json.dumps({"scheme": kind, "families": [s.name for s in ctx.specs],
+                         "rays": nrays, "refine": bool(refine), "lookahead": int(lookahead),
+                         "grid": {k: list(v) for k, v in (grid or spec.grid or {}).items()}
+                         if kind == "grid" else None,
+                         "count_undecided": bool(sc.count_undecided)}, sort_keys=True)
+    if resume:
+        stopped = str(f["scan"].attrs.get("stopped", "") or "")
+        if not stopped:
+            raise InputError(f"{path} has no stopped scan to resume (its last scan finished, or "
+                             f"it has none); run without --resume", key="--resume")
+        pass_id, old = stopped.split(" ", 1)
+        if old != record:
+            a, b = json.loads(old), json.loads(record)
+            diff = ", ".join(f"{k} {a.get(k)} -> {b.get(k)}" for k in sorted(b)
+                             if a.get(k) != b.get(k))
+            raise InputError(f"--resume continues the stopped scan with its own arguments; "
+                             f"these differ: {diff}", key="--resume")
+        passes = int(pass_id)
+        sc.resume_from(range(passes, passes + (2 if kind == "star" and refine else 1)))
+    else:
         passes = int(f["scan"].attrs.get("passes", 0))
         # reserve this run's pass ids first: an interrupted run never shares them with the next
         f["scan"].attrs["passes"] = passes + (2 if kind == "star" and refine else 1)
-        f.flush()
-        m = [len(fam.params) for fam in ctx.families]
-        nrays = int(rays or spec.rays)
-        refine_report = {}
-        extra = {}
-        if kind == "star":
-            sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
-                                     spec.odd, lookahead, spec.seed)
-            sc.run_scheme(sch, passes, "star")
-            main_bounds = sc.bounds()
-            if refine:
-                refine_report = _refine(sc, sch, spec, passes, lookahead, main_bounds)
-            passes += 2 if refine else 1
-        elif kind == "grid":
-            g = grid or spec.grid
-            if not g:
-                raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
-                                 file=study.source_path, key="scan.grid")
-            params = {q for fam in ctx.families for q in fam.params}
-            unknown = sorted(set(g) - params)
-            if unknown:
-                raise InputError(f"grid axis '{unknown[0]}' is not a parameter of the scanned "
-                                 f"families ({', '.join(sorted(params))})", key="--grid")
-            pts = []
-            for k, fam in enumerate(ctx.families):
-                for p in schemes.grid_points(g, fam.params):
-                    pts.append((k, p))
-            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "grid")
-            passes += 1
-        elif kind == "random":
-            pts = []
-            for k, fam in enumerate(ctx.families):
-                P = schemes.ball_points(len(fam.params), spec.samples, spec.radius[1],
-                                        spec.seed + k)
-                pts.extend((k, p) for p in P)
-            sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "random")
-            extra["basin_stability"] = _basin_stability(sc, passes, spec.radius[1])
-            passes += 1
-        else:
-            raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
-        f["scan"].attrs["passes"] = passes
-        bounds = sc.write_bounds()
-        res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
-                         time.perf_counter() - t0, refine_report, kind, extra, ctx.x_e,
-                         warnings)
-        res.warnings += _undecided_warnings(bounds)
-        for w in res.warnings[len(warnings):]:
-            log.warning("%s", w)
-        f["scan"].attrs["last_wall_seconds"] = res.wall
+        f["scan"].attrs["stopped"] = f"{passes} {record}"     # cleared when the scan ends
+    runfile.flush(f)
+    m = [len(fam.params) for fam in ctx.families]
+    refine_report = {}
+    extra = {}
+    if kind == "star":
+        sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
+                                 spec.odd, lookahead, spec.seed)
+        sc.run_scheme(sch, passes, "star")
+        main_bounds = sc.bounds()
+        if refine:
+            refine_report = _refine(sc, sch, spec, passes, lookahead, main_bounds)
+        passes += 2 if refine else 1
+    elif kind == "grid":
+        g = grid or spec.grid
+        if not g:
+            raise StudyError("scheme 'grid' needs scan.grid: {p1: [lo, hi, num], ...}",
+                             file=study.source_path, key="scan.grid")
+        params = {q for fam in ctx.families for q in fam.params}
+        unknown = sorted(set(g) - params)
+        if unknown:
+            raise InputError(f"grid axis '{unknown[0]}' is not a parameter of the scanned "
+                             f"families ({', '.join(sorted(params))})", key="--grid")
+        pts = []
+        for k, fam in enumerate(ctx.families):
+            for p in schemes.grid_points(g, fam.params):
+                pts.append((k, p))
+        sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "grid")
+        passes += 1
+    elif kind == "random":
+        pts = []
+        for k, fam in enumerate(ctx.families):
+            P = schemes.ball_points(len(fam.params), spec.samples, spec.radius[1],
+                                    spec.seed + k)
+            pts.extend((k, p) for p in P)
+        sc.run_scheme(schemes.FixedPointsScheme(pts, spec.batch), passes, "random")
+        extra["basin_stability"] = _basin_stability(sc, passes, spec.radius[1])
+        passes += 1
+    else:
+        raise InputError(f"unknown scheme '{kind}' (star, grid, random)", key="scan.scheme")
+    f["scan"].attrs["passes"] = max(passes, int(f["scan"].attrs.get("passes", 0)))
+    f["scan"].attrs["stopped"] = ""
+    bounds = sc.write_bounds()
+    res = ScanResult(bounds, overall(bounds), sc.rounds, sc.simulated,
+                     time.perf_counter() - t0, refine_report, kind, extra, ctx.x_e,
+                     warnings)
+    res.warnings += _undecided_warnings(bounds)
+    for w in res.warnings[len(warnings):]:
+        log.warning("%s", w)
+    f["scan"].attrs["last_wall_seconds"] = res.wall
     return res
 
 
