@@ -39,6 +39,7 @@ from roa_cli.expr.compile import compile_numpy_many
 from roa_cli.expr.diff import derivative, simplify
 from roa_cli.expr.nodes import Bin, Call, Node, Sym, substitute, symbols, to_text, walk
 from roa_cli.norms import Norm, hermite_coefficients
+from roa_cli.study.limits import MAX_RADIUS
 
 log = logging.getLogger(__name__)
 
@@ -212,12 +213,18 @@ class Family(abc.ABC):
         return HistoryTable(theta, values, slopes, breaks)
 
     def _require_finite(self, theta, values, P) -> None:
-        bad = ~np.isfinite(values)
+        """Refuse phi values that are not finite or beyond limits.MAX_RADIUS (norms square
+        the values; beyond it they overflow)."""
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(values) <= MAX_RADIUS)
         if bad.any():
             b, j, i = (int(v[0]) for v in np.nonzero(bad))
             p = ", ".join(f"{k} = {v:g}" for k, v in zip(self.params, P[b]))
-            raise StudyError(f"family '{self.name}': phi of {self.states[i]} is not finite ("
-                             f"{values[b, j, i]}) at theta = {theta[j]:g} for {p or 'the family'}")
+            what = ("is not finite" if not np.isfinite(values[b, j, i])
+                    else f"is beyond the limit of {MAX_RADIUS:g} in magnitude")
+            raise StudyError(f"family '{self.name}': phi of {self.states[i]} {what} ("
+                             f"{values[b, j, i]:g}) at theta = {theta[j]:g} for "
+                             f"{p or 'the family'}")
 
     @staticmethod
     def _nodes(knots, segs, jump_at_zero):

@@ -135,7 +135,8 @@ def backend_option(fn):
 def t_end_option(fn):
     """``--t-end T``: override solver.t_end (``t_end``; None keeps the study's)."""
     return click.option("--t-end", "t_end", type=click.FloatRange(min=0, min_open=True),
-                        default=None, help="Override solver.t_end.")(fn)
+                        default=None, help="Override solver.t_end (checked by "
+                        "roa_cli.study.load.check_t_end: finite, within the limits).")(fn)
 
 
 def quiet_option(fn):

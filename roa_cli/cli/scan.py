@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+
 import click
 
-from roa_cli.errors import InputError
+from roa_cli.errors import InputError, IntegrationError
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import (backend_option, count_undecided_option, families_option,
                                 json_option, output_option, quiet_option, study_argument,
                                 t_end_option, verbose_option)
 from roa_cli.cli.progress import RoundProgress
+
+log = logging.getLogger(__name__)
 
 
 def parse_grid(items) -> dict | None:
@@ -33,7 +37,47 @@ def parse_grid(items) -> dict | None:
 
 
 def _fmt(v) -> str:
-    return "null (none found)" if v is None else f"{v:.4f}"
+    return "null (none found)" if v is None else _num(v)
+
+
+def _num(v: float) -> str:
+    """Four decimals, or six significant digits for large numbers (never 309 digits)."""
+    return f"{v:.4f}" if abs(v) < 1e6 else f"{v:.6g}"
+
+
+#: the share of failed trajectories above which a scan warns that its bounds rest on few
+FAILED_WARN = 0.5
+
+
+def check_failures(res, output: str) -> None:
+    """A scan whose every trajectory failed ('failed': the integrator could not proceed, e.g.
+    a non-finite rhs) has no result: IntegrationError (exit code 1) saying why; one where
+    more than FAILED_WARN of them failed warns on stderr."""
+    total = sum(b.simulated for b in res.bounds)
+    failed = sum(b.counts.get("failed", 0) for b in res.bounds)
+    if total == 0 or failed == 0 or failed <= FAILED_WARN * total:
+        return
+    why = _a_failure_reason(output, [b.family for b in res.bounds if b.counts.get("failed")])
+    text = f"{failed} of the {total} trajectories failed" + (f" ({why})" if why else "")
+    if failed == total:
+        raise IntegrationError(f"every trajectory failed: {text}; no bound can be given "
+                               "(try `roa test` with one initial function to see it)")
+    log.warning("%s; the bounds rest on the other %d", text, total - failed)
+
+
+def _a_failure_reason(output: str, families: list[str]) -> str:
+    """The reason stored with the first failed trajectory of the first such family."""
+    import h5py
+
+    from roa_cli.store.trajectories import read_index
+
+    try:
+        with h5py.File(output, "r") as f:
+            idx = read_index(f["scan"][families[0]])
+    except (OSError, KeyError, ValueError):
+        return ""
+    reasons = idx.reason[idx.verdict == "failed"]
+    return str(reasons[0]) if reasons.size else ""
 
 
 @click.command()
@@ -63,9 +107,11 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
          float32, t_end, backend, quiet, as_json):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
-    from roa_cli.study.load import load_study
+    from roa_cli.study.load import check_t_end, load_study, require_delays
 
     st = load_study(study)
+    require_delays(st)
+    check_t_end(st, t_end)
     axes = parse_grid(grid)
     set_kept(f"{output} keeps every finished round")
     overrides = {"t_end": t_end} if t_end else None
@@ -77,6 +123,7 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
                        grid=axes)
     finally:
         bar.close()
+    check_failures(res, output)
     out = res.to_json()
     if as_json:
         emit_json(out)
@@ -85,7 +132,7 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
                f"{res.rounds} rounds, {res.wall:.1f} s -> {output}")
     click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}")
     for b in res.bounds:
-        p = "" if b.p is None else "(" + ", ".join(f"{v:.4f}" for v in b.p) + ")"
+        p = "" if b.p is None else "(" + ", ".join(_num(v) for v in b.p) + ")"
         click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}")
     best = res.best
     click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"

@@ -51,6 +51,9 @@ def secondary(run, verify, refine, families, candidates, count_undecided, tighte
     and written to /secondary of RUN.h5.
     """
     from roa_cli.secondary import run_secondary
+    from roa_cli.study.load import check_t_end
+
+    check_t_end(None, t_end)
 
     set_kept(f"{run} keeps /scan; /secondary may be incomplete (attribute complete = False)")
     bar = RoundProgress("secondary", disable=True if quiet else None)

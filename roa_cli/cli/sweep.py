@@ -76,11 +76,12 @@ def sweep(study, output, families, values, rays, half_rays, secondary, refine, t
     from roa_cli.report.read import read_orbits
     from roa_cli.report.tables import fmt as ffmt, sweep_table
     from roa_cli.store.runfile import read_run
-    from roa_cli.study.load import load_study, require
+    from roa_cli.study.load import check_t_end, load_study, require
     from roa_cli.sweep import run_sweep
 
     st = load_study(study)
     require(st, "sweep", "families", "scan")
+    check_t_end(st, t_end)
     set_kept(f"{output} keeps every finished value (a re-run skips them)")
     overrides = {"t_end": t_end} if t_end else None
 

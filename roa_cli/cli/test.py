@@ -40,9 +40,11 @@ def test_command(study, phi, run, plot, t_end, backend, as_json):
     decided. Exit code 0 for every verdict except 'failed' (1)."""
     from roa_cli.errors import InputError
     from roa_cli.report.probe import best_bound, parse_phi, plot_probe, probe
-    from roa_cli.study.load import load_study
+    from roa_cli.study.load import check_t_end, load_study, require_delays
 
     st = load_study(study)
+    require_delays(st)
+    check_t_end(st, t_end)
     spec = parse_phi(st, phi)
     if plot is not None and os.path.splitext(plot)[1].lower() not in _PLOT_FORMATS:
         raise InputError(f"--plot FILE must end in {', '.join(_PLOT_FORMATS)}", key="--plot")

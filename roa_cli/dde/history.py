@@ -12,6 +12,25 @@ from __future__ import annotations
 import numpy as np
 
 from roa_cli.dde.initial import HistoryTable
+from roa_cli.errors import IntegrationError
+
+#: most steps one trajectory may keep within one delay window, and most bytes of step records
+#: a batch may hold: beyond them the steps have become so small (atol or rtol far below the
+#: solution's scale, a stiff or exploding rhs) that the run would not end before the memory
+MAX_RECORDS_PER_ROW = 1 << 20
+MAX_RECORD_BYTES = 2_000_000_000
+
+
+def check_growth(rows: int, capacity: int, d: int, n: int, window: float) -> None:
+    """Raise IntegrationError (exit code 1, one line) if a history of ``capacity`` records
+    per row would exceed :data:`MAX_RECORDS_PER_ROW` or :data:`MAX_RECORD_BYTES`."""
+    nbytes = rows * capacity * (d * n + 2) * 8.0
+    if capacity > MAX_RECORDS_PER_ROW or nbytes > MAX_RECORD_BYTES:
+        raise IntegrationError(
+            f"the step history would need {nbytes / 1e9:.3g} GB ({capacity} steps within one "
+            f"delay window of {window:g} for each of {rows} trajectories): the steps became "
+            "tiny; raise solver.atol or solver.rtol, or check the right-hand side for values "
+            "that explode")
 
 
 class StepHistory:
@@ -68,6 +87,7 @@ class StepHistory:
         if np.max(self.count) >= 0.75 * self.capacity:
             extra = self.capacity
             R = self.t0.shape[0]
+            check_growth(R, 2 * self.capacity, self.d, self.n, window)
             self.t0 = np.concatenate([self.t0, np.full((R, extra), np.inf)], axis=1)
             self.h = np.concatenate([self.h, np.ones((R, extra))], axis=1)
             self.coef = np.concatenate([self.coef, np.zeros((R, extra, self.d, self.n))], axis=1)

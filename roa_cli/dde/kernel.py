@@ -64,7 +64,7 @@ import warnings
 
 import numpy as np
 
-from roa_cli.dde.history import StepHistory
+from roa_cli.dde.history import StepHistory, check_growth
 
 # OpenMP workers that spin between parallel regions steal the cores from each other on a
 # busy machine (measured here: 3 ms per region instead of 20 us); the kernel enters one region
@@ -719,6 +719,7 @@ class NumbaAdvance:
             self.calls += 1
             if paused == 0:
                 break
+            check_growth(hist.t0.shape[0], 2 * hist.capacity, *hist.coef.shape[2:], tau_max)
             grow_history(hist)
         self._reasons(why, wval, div, options, b, reasons)
 

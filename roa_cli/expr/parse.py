@@ -8,12 +8,17 @@ state names where ``d`` is an expression of parameters and constants (a constant
 Refused with a message naming the expression and the offending part: attribute access,
 subscripts, lambdas, comprehensions, keywords, strings, comparisons, unknown names or calls,
 state- or time-dependent delays, and over-long or over-deep input.
+
+The text is ASCII: Python would fold Unicode look-alikes of letters (``ａ``, U+FF41) into plain
+names and read ``#`` as the start of a comment, so both are refused before parsing, as are
+number literals other than plain decimals (``0x10``, ``0b101``, ``1_000``).
 """
 
 from __future__ import annotations
 
 import ast
 import math
+import re
 from dataclasses import dataclass, field
 
 from roa_cli.errors import ExpressionError
@@ -22,8 +27,13 @@ from roa_cli.expr.nodes import (FUNCTIONS, NAMED_CONSTANTS, Bin, Call, Delayed, 
 
 #: longest accepted expression text (characters)
 MAX_LENGTH = 4000
-#: deepest accepted expression tree
-MAX_DEPTH = 100
+#: deepest accepted expression tree (operators and calls nested in each other; parentheses
+#: that only group do not count)
+MAX_DEPTH = 60
+#: characters refused before parsing (the rest of ASCII goes to the whitelist of nodes)
+_REFUSED = re.compile("[#\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\U0010ffff]")
+#: a plain decimal number literal
+_DECIMAL = re.compile(r"^(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$")
 
 
 @dataclass(frozen=True)
@@ -61,6 +71,10 @@ def parse_expression(text: object, scope: Scope, *, where: dict | None = None) -
     where = where or {}
     if isinstance(text, bool):
         raise ExpressionError("a boolean is not an expression", expression=str(text), **where)
+    if isinstance(text, int) and abs(text) > 2 ** 63:
+        raise ExpressionError("integer literal too large", expression=_clip(str(text)), **where)
+    if isinstance(text, float) and not math.isfinite(text):
+        raise ExpressionError("number literal is not finite", expression=str(text), **where)
     if isinstance(text, (int, float)):
         return Num(float(text))
     if not isinstance(text, str):
@@ -72,9 +86,7 @@ def parse_expression(text: object, scope: Scope, *, where: dict | None = None) -
     if len(src) > MAX_LENGTH:
         raise ExpressionError(f"expression longer than {MAX_LENGTH} characters",
                               expression=src[:60] + "...", **where)
-    if src.count("(") > MAX_DEPTH * 2:
-        raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}",
-                              expression=src[:60] + "...", **where)
+    _check_characters(src, where)
     try:
         tree = ast.parse(src, mode="eval")
     except SyntaxError as exc:
@@ -83,6 +95,37 @@ def parse_expression(text: object, scope: Scope, *, where: dict | None = None) -
         raise ExpressionError("expression too complex to parse", expression=src[:60] + "...",
                               **where) from None
     return _Builder(src, scope, where).build(tree.body, 0)
+
+
+def _check_characters(src: str, where: dict) -> None:
+    """Refuse characters outside the expression alphabet (naming the first one) and
+    parentheses nested deeper than MAX_DEPTH."""
+    bad = _REFUSED.search(src)
+    if bad is not None:
+        ch = bad.group()
+        code = f"U+{ord(ch):04X}"
+        if 0xDC80 <= ord(ch) <= 0xDCFF:
+            what, why = f"the byte 0x{ord(ch) - 0xDC00:02X}", " (it is not UTF-8 text)"
+        elif ch == "#":
+            what, why = "'#'", " (Python would read the rest as a comment)"
+        elif ord(ch) > 127:
+            what, why = f"the character {code} {ch!r}", (" (expressions are ASCII; a Unicode "
+                                                        "look-alike of a letter would be read "
+                                                        "as that letter)")
+        else:
+            what, why = f"the character {ch!r}", ""
+        raise ExpressionError(f"{what} is not allowed in an expression{why}",
+                              expression=_clip(src), **where)
+    depth = deepest = 0
+    for ch in src:
+        if ch == "(":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch == ")":
+            depth -= 1
+    if deepest > MAX_DEPTH:
+        raise ExpressionError(f"expression nested deeper than {MAX_DEPTH} (parentheses)",
+                              expression=_clip(src), **where)
 
 
 class _Builder:
@@ -109,6 +152,10 @@ class _Builder:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise self.fail(f"only numbers are allowed as literals, not {type(value).__name__}",
                                 node)
+            literal = ast.get_source_segment(self.src, node)
+            if literal is not None and not _DECIMAL.match(literal):
+                raise self.fail(f"'{literal}' is not a plain decimal number (write 16, not "
+                                "0x10; 1000, not 1_000)", node)
             if isinstance(value, int) and abs(value) > 2 ** 63:
                 raise self.fail("integer literal too large", node)
             if isinstance(value, float) and not math.isfinite(value):

@@ -104,7 +104,8 @@ class StarScheme:
                     ray.done = True
                     continue
             else:
-                if ray.hi - ray.lo <= self.tolerance:
+                # (a bracket as narrow as the doubles allow ends too, whatever the tolerance)
+                if ray.hi - ray.lo <= max(self.tolerance, 4 * np.spacing(abs(ray.hi))):
                     ray.done = True
                     continue
                 k = self.lookahead

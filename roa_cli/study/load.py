@@ -26,12 +26,13 @@ import logging
 import math
 import os
 import re
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import Iterable, Optional
 
 from roa_cli.errors import InputError, StudyError
 from roa_cli.expr.nodes import RESERVED, Node, Num, delayed_terms, to_text
 from roa_cli.expr.parse import Scope, parse_expression, suggestion
+from roa_cli.study import limits as _limits
 from roa_cli.study import values as _values
 from roa_cli.study.schema import (FORMAT, BasisSpec, BifurcationSpec, FamilySpec, NormSpec,
                                   ScanSpec, SolverSpec, Study, SweepSpec, SystemSpec)
@@ -63,6 +64,7 @@ OUTER_NORMS = (1.0, 2.0, math.inf)
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _FAMILY_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+^-]*$")
+_FLOAT_MAX = 1.7976931348623157e308
 _INF_TEXT = {"inf", "+inf", ".inf", "+.inf", "infinity", "+infinity"}
 
 
@@ -113,6 +115,86 @@ def require(study: Study, *sections: str) -> None:
         if section == "families" and not study.families:
             raise StudyError("this command needs at least one family", file=study.source_path,
                              key="families", line=study.lines.get("families"))
+
+
+def solver_limits(spec: SolverSpec, system: SystemSpec) -> Optional[tuple[str, str]]:
+    """(key, message) if a trajectory of ``spec`` would need more output samples or steps
+    than limits.py allows, else None. Steps never exceed the smallest positive delay
+    (nor h_max; rk4 takes h_fixed), so t_end / that step is the fewest a trajectory takes."""
+    samples = spec.t_end / spec.output_step + 1
+    message = _limits.over(samples, _limits.MAX_OUTPUT_SAMPLES,
+                           "the number of output samples t_end / output_step + 1",
+                           f"{_limits.size_text(samples * 8.0 * len(system.states))} per "
+                           "trajectory")
+    if message is not None:
+        return "output_step", message
+    if spec.method == "rk4":
+        h, why = spec.h_fixed, "h_fixed"
+    else:
+        h, why = math.inf, ""
+        try:
+            values = _values.system_values(system.parameters, system.constants)
+            positive = [d for d, _, _ in _values.delay_values(system.rhs, values) if d > 0]
+        except (ValueError, OverflowError, KeyError):
+            positive = []          # reported where the constants and delays are read
+        if positive:
+            h, why = min(positive), "the smallest delay"
+        if spec.h_max is not None and spec.h_max < h:
+            h, why = spec.h_max, "h_max"
+    steps = spec.t_end / h
+    if not math.isfinite(steps):
+        return "t_end", (f"{why} ({h:g}) is too small for t_end = {spec.t_end:g}: steps never "
+                         f"exceed it, so no number of steps reaches t_end")
+    message = _limits.over(steps, _limits.MAX_STEPS,
+                           f"the fewest steps of one trajectory, t_end / {why} "
+                           f"({spec.t_end:g} / {h:g}),",
+                           f"at least {_limits.time_text(steps)} per trajectory at "
+                           f"{_limits.STEP_RATE:g} steps/s")
+    if message is not None:
+        return "t_end", message
+    return None
+
+
+def check_t_end(study: Optional[Study], t_end: Optional[float], key: str = "--t-end") -> None:
+    """Refuse a command-line t_end that is not finite or that the study's solver settings
+    cannot use (the limits of :func:`solver_limits`, output_step <= t_end; without a study
+    only the first)."""
+    if t_end is None:
+        return
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise InputError(f"t_end must be a finite number > 0, got {t_end}", key=key)
+    if study is None:
+        return
+    spec = replace(study.solver, t_end=float(t_end))
+    if spec.output_step > spec.t_end:
+        raise InputError(f"t_end = {t_end:g} is shorter than solver.output_step "
+                         f"({spec.output_step:g})", key=key)
+    message = solver_limits(spec, study.system)
+    if message is not None:
+        raise InputError(message[1], key=key)
+
+
+def require_delays(study: Study) -> None:
+    """Raise StudyError unless the rhs has a delayed term and every delay is positive at the
+    study's parameter values: the simulating commands integrate DDEs (eq:RFDE_singleDelay),
+    with steps no longer than the smallest delay. ``roa validate`` and ``roa bifurcate``
+    accept both (a delay-free end is where a continuation starts)."""
+    sy = study.system
+    for state, f in zip(sy.states, sy.rhs):
+        terms = sorted(delayed_terms(f), key=to_text)
+        if not terms:
+            continue
+        values = _values.system_values(sy.parameters, sy.constants)
+        for term in terms:
+            if _values.evaluate(term.delay, values) <= 0:
+                key = f"system.rhs.{state}"
+                raise StudyError(f"the delay of {term.state}(t - {to_text(term.delay)}) is 0 "
+                                 "at the study's parameter values; this command simulates a "
+                                 "delay equation and needs every delay > 0", **study.where(key))
+    if not any(delayed_terms(f) for f in sy.rhs):
+        raise StudyError("the right-hand side has no delayed term x(t - tau); this command "
+                         "simulates delay equations (eq:RFDE_singleDelay)",
+                         **study.where("system.rhs"))
 
 
 def select_families(study: Study, names: Optional[Iterable[str]],
@@ -281,7 +363,11 @@ class _Reader:
         if isinstance(node, YScalar):
             v = node.value
             if isinstance(v, (int, float)) and not isinstance(v, bool):
-                value = float(v) if not isinstance(v, int) or abs(v) < 2 ** 1023 else math.inf
+                try:
+                    value = float(v)
+                except OverflowError:     # a whole number beyond the float range
+                    raise self.err(f"number out of range (beyond {_FLOAT_MAX:g}): "
+                                   f"{_limits.count_text(v)}", node.line, path) from None
             elif allow_inf and isinstance(v, str) and v.strip().lower() in _INF_TEXT:
                 value = math.inf
         if value is None:
@@ -407,6 +493,10 @@ class _Reader:
         family_names = tuple(f.name for f in families)
         scan = self.scan(top["scan"].value, families) if "scan" in top else None
         solver = self.solver(top["solver"].value, system) if "solver" in top else SolverSpec()
+        if "solver" not in top and solver_limits(solver, system) is not None:
+            key, text = solver_limits(solver, system)
+            raise self.err(text + " (with the default solver settings)",
+                           top["system"].key_line, f"solver.{key}")
         bifurcation = self.bifurcation(top["bifurcation"].value, system) \
             if "bifurcation" in top else None
         sweep = self.sweep(top["sweep"].value, system, family_names) if "sweep" in top else None
@@ -592,6 +682,9 @@ class _Reader:
         m = self.mapping(node, path, BASIS_KEYS, required=("kind", "degree"))
         kind = self.choice(m["kind"].value, f"{path}.kind", BASIS_KINDS)
         degree = self.integer(m["degree"].value, f"{path}.degree", ge=0)
+        self.limit(degree, _limits.MAX_BASIS_DEGREE, f"{path}.degree", m["degree"].value,
+                   "each degree adds coefficients to every component, and the star scan's "
+                   "directions live in their space")
         components = system.states
         if "components" in m:
             seen: list[str] = []
@@ -603,7 +696,10 @@ class _Reader:
                                    f"{path}.components[{i}]")
                 seen.append(s)
             components = tuple(seen)
-        return BasisSpec(kind=kind, degree=degree, components=components)
+        spec = BasisSpec(kind=kind, degree=degree, components=components)
+        self.limit(spec.size() * len(components), _limits.MAX_FAMILY_PARAMS,
+                   f"the number of coefficients of {path}", node, "")
+        return spec
 
     def scan(self, node: YNode, families: tuple[FamilySpec, ...]) -> ScanSpec:
         m = self.mapping(node, "scan", SCAN_KEYS) if not _is_null(node) else {}
@@ -647,7 +743,47 @@ class _Reader:
         if scheme == "grid" and not kw.get("grid"):
             raise self.err("scheme 'grid' needs 'grid: {PARAM: [lo, hi, num], ...}'",
                            node.line, "scan.grid")
-        return ScanSpec(**kw)
+        spec = ScanSpec(**kw)
+        self.scan_limits(spec, m, node)
+        return spec
+
+    def limit(self, value, limit, key: str, node: YNode, cost: str) -> None:
+        """Refuse ``value > limit`` for ``key`` (limits.py), saying what it would cost."""
+        message = _limits.over(value, limit, key, cost)
+        if message is not None:
+            raise self.err(message, node.line, key)
+
+    def scan_limits(self, spec: ScanSpec, m: dict, node: YNode) -> None:
+        """Counts and scales of a scan, checked before any simulation (limits.py)."""
+        def at(key):
+            return m[key].value if key in m else node
+
+        lo, hi = spec.radius
+        self.limit(spec.rays, _limits.MAX_RAYS, "scan.rays", at("rays"),
+                   "every ray is a sequence of simulations")
+        self.limit(spec.samples, _limits.MAX_SAMPLES, "scan.samples", at("samples"),
+                   f"one simulation each, {_limits.size_text(spec.samples * 8.0 * 1000)} of "
+                   "stored trajectories at 1000 samples each")
+        self.limit(spec.batch, _limits.MAX_BATCH, "scan.batch", at("batch"),
+                   "a batch's trajectories are held in memory together")
+        if spec.grid:
+            points = math.prod(num for _, _, num in spec.grid.values())
+            self.limit(points, _limits.MAX_GRID_POINTS, "the number of scan.grid points",
+                       at("grid"), "one simulation per point")
+        if hi > _limits.MAX_RADIUS:
+            raise self.err(f"radius[1] = {hi:.6g} is above the limit of "
+                           f"{_limits.MAX_RADIUS:g} (norms square the values, which would "
+                           "overflow)", at("radius").line, "scan.radius")
+        moduli = (hi - lo) / spec.step
+        self.limit(moduli, _limits.MAX_MODULI, "(radius[1] - radius[0]) / step",
+                   at("step"), f"the moduli a star ray may try; {spec.rays} rays would take "
+                   f"up to {_limits.count_text(moduli * spec.rays)} simulations")
+        floor = _limits.MIN_RELATIVE_TOLERANCE * hi
+        if spec.tolerance < floor:
+            raise self.err(f"tolerance {spec.tolerance:g} is below {floor:g} "
+                           f"({_limits.MIN_RELATIVE_TOLERANCE:g} * radius[1]): a bisection in "
+                           "double precision cannot get that fine", at("tolerance").line,
+                           "scan.tolerance")
 
     def solver(self, node: YNode, system: SystemSpec) -> SolverSpec:
         m = self.mapping(node, "solver", SOLVER_KEYS) if not _is_null(node) else {}
@@ -679,6 +815,10 @@ class _Reader:
             raise self.err(f"output_step ({spec.output_step:g}) is longer than t_end "
                            f"({spec.t_end:g})", m[key].value.line if key in m else node.line,
                            f"solver.{key}")
+        message = solver_limits(spec, system)
+        if message is not None:
+            key, text = message
+            raise self.err(text, m[key].value.line if key in m else node.line, f"solver.{key}")
         return spec
 
     def check_delays_at(self, system: SystemSpec, parameter: str, value: float,
@@ -734,7 +874,18 @@ class _Reader:
             if "degree" in cm:
                 kw["degree"] = self.integer(cm["degree"].value,
                                             "bifurcation.collocation.degree", ge=1)
-        return BifurcationSpec(parameter=parameter, range=(lo, hi), target=target, box=box, **kw)
+        spec = BifurcationSpec(parameter=parameter, range=(lo, hi), target=target, box=box, **kw)
+        if "collocation" in m and not _is_null(m["collocation"].value):
+            cnode = m["collocation"].value
+            self.limit(spec.intervals, _limits.MAX_COLLOCATION_INTERVALS,
+                       "bifurcation.collocation.intervals", cnode, "")
+            self.limit(spec.degree, _limits.MAX_COLLOCATION_DEGREE,
+                       "bifurcation.collocation.degree", cnode, "")
+            unknowns = spec.intervals * spec.degree * len(system.states)
+            self.limit(unknowns, _limits.MAX_COLLOCATION_UNKNOWNS,
+                       "intervals * degree * states of bifurcation.collocation", cnode,
+                       "the unknowns of every Newton step of a periodic orbit")
+        return spec
 
     def sweep(self, node: YNode, system: SystemSpec, family_names: tuple[str, ...]) -> SweepSpec:
         m = self.mapping(node, "sweep", SWEEP_KEYS, required=("parameter", "values"))
@@ -747,6 +898,8 @@ class _Reader:
             a = self.number(vm["from"].value, "sweep.values.from")
             b = self.number(vm["to"].value, "sweep.values.to")
             num = self.integer(vm["num"].value, "sweep.values.num", ge=1)
+            self.limit(num, _limits.MAX_SWEEP_VALUES, "sweep.values.num", vm["num"].value,
+                       "each value is a whole scan of the sweep's families")
             if num == 1:
                 values = (a,)
             else:

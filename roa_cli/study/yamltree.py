@@ -9,7 +9,12 @@ Python objects are ever constructed from tags), then converted here. Compared wi
 - keeps mapping keys as their source text (``on:`` stays the string ``on``, ``1:`` is ``"1"``);
 - reads ``1e-6`` and ``1e3`` as numbers (YAML 1.2; PyYAML's 1.1 resolver reads them as text);
 - refuses tags other than the plain scalar/sequence/mapping ones (``!!python/...``, ``!!binary``),
-  merge keys (``<<``), and alias expansion beyond a size budget ("billion laughs").
+  merge keys (``<<``), and alias expansion beyond a size budget ("billion laughs");
+- refuses control characters, lone surrogates and non-characters anywhere in the text, also
+  when a quoted escape (``"\\0"``, ``"\\ud800"``) makes them: names and texts reach terminals
+  and HDF5 attributes, which cannot hold them;
+- refuses numbers that are not plain decimals (``0x10``, ``0b101``, ``0o17``, ``010``, ``1_000``,
+  ``1:30``): YAML 1.1 reads them as other values than a reader of the file would expect.
 """
 
 from __future__ import annotations
@@ -39,6 +44,15 @@ _Loader.add_implicit_resolver(
     _TAG + "float",
     re.compile(r"""^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"""),
     list("-+0123456789"))
+
+#: the plain decimal spellings of numbers (YAML 1.2 core schema, plus ``inf``/``nan`` words)
+_DECIMAL = re.compile(r"""^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$"""
+                      r"""|^[-+]?\.(?:inf|Inf|INF|nan|NaN|NAN)$""")
+#: a leading zero, which YAML 1.1 reads as octal (``010`` is 8)
+_OCTAL = re.compile(r"^[-+]?0[0-9]")
+#: characters refused anywhere: C0 controls but tab, newline and carriage return; DEL; C1
+#: controls; lone surrogates; the non-characters U+FFFE and U+FFFF
+_BAD_CHAR = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
 
 
 @dataclass(frozen=True)
@@ -96,7 +110,15 @@ def parse_yaml(text: str, file: str | None = None) -> YNode | None:
     Raises StudyError (exit code 2) with the line for syntax errors, duplicate keys, refused
     tags, merge keys and over-large documents.
     """
-    loader = _Loader(text)
+    bad = _BAD_CHAR.search(text)
+    if bad is not None:
+        raise StudyError(f"character {_describe_char(bad.group())} is not allowed in a study "
+                         "file (control characters and lone surrogates, even in a comment)",
+                         file=file, line=text.count("\n", 0, bad.start()) + 1)
+    try:
+        loader = _Loader(text)
+    except yaml.YAMLError as exc:     # ReaderError: characters the YAML reader refuses
+        raise StudyError(f"YAML syntax error: {' '.join(str(exc).split())}", file=file) from None
     try:
         try:
             _check_nesting(text, file)
@@ -121,6 +143,21 @@ def parse_yaml(text: str, file: str | None = None) -> YNode | None:
 _OPEN = (yaml.FlowSequenceStartToken, yaml.FlowMappingStartToken,
          yaml.BlockSequenceStartToken, yaml.BlockMappingStartToken)
 _CLOSE = (yaml.FlowSequenceEndToken, yaml.FlowMappingEndToken, yaml.BlockEndToken)
+
+
+def _describe_char(ch: str) -> str:
+    """``U+0007`` (with the character itself when it can be shown)."""
+    code = f"U+{ord(ch):04X}"
+    return code if _BAD_CHAR.match(ch) or not ch.isprintable() else f"{code} {ch!r}"
+
+
+def _check_text(text: str, what: str) -> str | None:
+    """Why a scalar or key made by YAML escapes cannot be used, or None."""
+    bad = _BAD_CHAR.search(text)
+    if bad is None:
+        return None
+    return (f"{what} contains the character {_describe_char(bad.group())} (from a quoted "
+            "escape); control characters and lone surrogates are not allowed")
 
 
 def _check_nesting(text: str, file: str | None) -> None:
@@ -159,10 +196,19 @@ class _Converter:
             if node.tag not in _SCALAR_TAGS:
                 raise self.fail(f"YAML tag '{_short(node.tag)}' is not allowed in a study file "
                                 "(a study file is data)", node, path)
+            why = _check_text(node.value, "the value")
+            if why is not None:
+                raise self.fail(why, node, path)
             try:
                 value = self.loader.construct_object(node)
             except (yaml.YAMLError, ValueError) as exc:
                 raise self.fail(f"bad scalar {node.value!r} ({exc})", node, path) from None
+            if (isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and (not _DECIMAL.match(node.value)
+                         or (isinstance(value, int) and _OCTAL.match(node.value)))):
+                raise self.fail(f"'{node.value}' is not a plain decimal number: write numbers "
+                                "in decimal (0x10, 0b101, 0o17, 010, 1_000 and 1:30 are not "
+                                "accepted); quote it if it is text", node, path)
             return YScalar(value, node.value, line)
         if isinstance(node, yaml.SequenceNode):
             if node.tag != _TAG + "seq":
@@ -184,6 +230,9 @@ class _Converter:
                                     f"{'lists' if isinstance(knode, yaml.SequenceNode) else 'mappings'}",
                                     knode, path)
                 key = knode.value
+                why = _check_text(key, "the key")
+                if why is not None:
+                    raise self.fail(why, knode, path)
                 kpath = f"{path}.{key}" if path else key
                 kline = knode.start_mark.line + 1
                 if key in entries:

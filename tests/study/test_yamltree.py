@@ -14,7 +14,7 @@ TEXT = """\
 top:
   on: yes
   1: one
-  nums: [1e-6, 2E3, 1.0e3, 1.5, 0x10, .inf, 3]
+  nums: [1e-6, 2E3, 1.0e3, 1.5, -16, .inf, 3]
   text: "1e-6"
   block: |
     line one
@@ -35,7 +35,7 @@ def test_lines_keys_and_values():
     assert entries["on"].value.value is True and entries["on"].key_line == 3
     nums = entries["nums"].value
     assert isinstance(nums, YSeq) and nums.line == 5
-    assert [n.value for n in nums.items] == [1e-6, 2000.0, 1000.0, 1.5, 16, math.inf, 3]
+    assert [n.value for n in nums.items] == [1e-6, 2000.0, 1000.0, 1.5, -16, math.inf, 3]
     assert [n.text for n in nums.items][:2] == ["1e-6", "2E3"]
     assert entries["text"].value.value == "1e-6"                       # quoted stays text
     assert entries["block"].value.value == "line one\nline two\n"
