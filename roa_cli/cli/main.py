@@ -9,6 +9,7 @@ every ``roa scan`` on a 2-core machine.
 from __future__ import annotations
 
 import importlib
+import sys
 
 import click
 
@@ -77,6 +78,28 @@ class LazyGroup(click.Group):
                 rows.append((name, command.get_short_help_str(limit)))
         with formatter.section("Commands"):
             formatter.write_dl(rows)
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+             **extra):
+        """click's main, except that a bad command-line value is one line on stderr
+        (``Error: Invalid value for '--rays': ...``, exit code 2) like every other bad
+        input, not click's usage block."""
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            code = super().main(args, prog_name, complete_var, False, **extra)
+        except click.exceptions.UsageError as exc:
+            command = exc.ctx.command_path if exc.ctx is not None else "roa"
+            click.echo(f"Error: {' '.join(exc.format_message().split())} (see "
+                       f"'{command} --help')", err=True)
+            sys.exit(exc.exit_code)
+        except click.exceptions.ClickException as exc:
+            exc.show()
+            sys.exit(exc.exit_code)
+        except click.exceptions.Abort:
+            click.echo("Aborted!", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
     def get_command(self, ctx, name):
         if name in self.lazy and name not in self.commands:

@@ -1,0 +1,282 @@
+"""Property-based tests of the input contract (issue 20, docs/input-validation.md).
+
+Hypothesis mutates a valid study (keys, types, numbers at the limits, characters, expressions,
+raw bytes of the file) and runs the command on it in a forked child with a time limit and an
+address-space limit. The contract: exit 0, or exit 2 with one line on stderr (``Error: ...``,
+after any ``WARNING`` lines); never a traceback, a hang or a memory blow-up. The make-test part
+(``roa validate``, deterministic examples) takes a few seconds; the longer fuzz, which also
+runs ``roa scan`` and ``roa test`` on the mutations, is ``@pytest.mark.reproduce``.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import pickle
+import resource
+import signal
+import sys
+
+import pytest
+import yaml
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import roa_cli.cli.test  # noqa: F401 - imported once here, not in every child
+import roa_cli.cli.validate  # noqa: F401
+from roa_cli.cli.main import main
+from roa_cli.study import limits
+from tests.study.test_input_validation import BASE
+
+#: the seconds and the extra address space (bytes) one case may use
+SECONDS = 20
+MEMORY = 1_500_000_000
+
+DOC = yaml.safe_load(BASE)
+
+
+# --------------------------------------------------------------------------- the child
+
+def _vm_size() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def contained(args: list[str], seconds: int = SECONDS, memory: int = MEMORY) -> dict:
+    """Run ``roa ARGS`` in a forked child under an alarm and RLIMIT_AS; returns exit code,
+    stdout, stderr and the type of any exception that escaped (``timeout`` when killed)."""
+    read_fd, write_fd = os.pipe()
+    limit = _vm_size() + memory
+    pid = os.fork()
+    if pid == 0:                                   # the child never returns
+        try:
+            os.close(read_fd)
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.alarm(seconds)
+            result = CliRunner().invoke(main, args, catch_exceptions=True)
+            escaped = None
+            if result.exception is not None and not isinstance(result.exception, SystemExit):
+                escaped = type(result.exception).__name__
+            out = {"code": result.exit_code, "stdout": result.stdout, "stderr": result.stderr,
+                   "escaped": escaped}
+        except BaseException as exc:               # noqa: BLE001 - reported to the parent
+            out = {"code": None, "stdout": "", "stderr": "", "escaped": type(exc).__name__}
+        try:
+            os.write(write_fd, pickle.dumps(out))
+        finally:
+            os._exit(0)
+    os.close(write_fd)
+    chunks = []
+    while True:
+        chunk = os.read(read_fd, 1 << 16)
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(read_fd)
+    _, status = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        return {"code": None, "stdout": "", "stderr": "",
+                "escaped": "timeout" if sig == signal.SIGALRM else f"signal {sig}"}
+    return pickle.loads(b"".join(chunks))
+
+
+def assert_contract(out: dict, codes=(0, 2)) -> None:
+    assert out["escaped"] is None, out
+    assert out["code"] in codes, out
+    lines = [ln for ln in out["stderr"].splitlines() if ln.strip()]
+    assert "Traceback" not in out["stderr"], out["stderr"]
+    if out["code"] != 0:
+        errors = [ln for ln in lines if not ln.startswith("WARNING ")]
+        assert len(errors) == 1 and errors[0].startswith("Error: "), out["stderr"]
+        assert lines[-1] == errors[0], out["stderr"]
+    else:
+        assert all(ln.startswith("WARNING ") for ln in lines), out["stderr"]
+
+
+# --------------------------------------------------------------------------- the mutations
+
+EDGE_NUMBERS = [0, -0.0, 1, -1, 2, 0.5, 1e-320, 5e-324, -1e-320, 1e308, -1e308,
+                1.7976931348623157e308, 2 ** 53 + 1, 2 ** 63, 2 ** 1023, 10 ** 309, -10 ** 400,
+                float("inf"), float("-inf"), float("nan"),
+                limits.MAX_SWEEP_VALUES + 1, limits.MAX_BASIS_DEGREE + 1, limits.MAX_RAYS + 1,
+                limits.MAX_SAMPLES + 1, limits.MAX_GRID_POINTS, limits.MAX_RADIUS * 10,
+                limits.MAX_STEPS, limits.MAX_OUTPUT_SAMPLES]
+TOKENS = ["x", "p", "a", "tau", "theta", "t", "pi", "e", "1", "0", "1e308", "9" * 40, "0x10",
+          "1_000", ".5", "+", "-", "*", "/", "**", "(", ")", ",", " ", "sin(", "log(", "exp(",
+          "x(t - tau)", "x(t - 0)", "x(t - p)", "at0(", "min(", "#", "\uff41", "\udcff", "'",
+          "[", "]", ".", "__import__(", "lambda", ":", "if", "==", "\\", "\n"]
+#: every code point, lone surrogates and control characters included
+ALL_CHARS = st.characters(exclude_categories=()) | st.sampled_from("\x00\x07\x1b\x7f\x85\ufffe"
+                                                                   "\ud800\udcff#:{}[]&*!|>'\"%@`")
+
+numbers = st.one_of(st.sampled_from(EDGE_NUMBERS), st.integers(), st.floats(),
+                    st.integers(min_value=-10 ** 400, max_value=10 ** 400))
+expressions = st.lists(st.sampled_from(TOKENS), min_size=1, max_size=12).map("".join) | \
+    st.integers(1, 80).map(lambda n: "sin(" * n + "x" + ")" * n) | \
+    st.integers(1, 120).map(lambda n: "(" * n + "x" + ")" * n)
+texts = st.text(ALL_CHARS, max_size=12)
+scalars = st.one_of(numbers, expressions, texts, st.booleans(), st.none())
+values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4) |
+                      st.dictionaries(texts | st.sampled_from(["x", "p", "from", "num"]), inner,
+                                      max_size=3), max_leaves=8)
+
+
+def _paths(node, prefix=()):
+    yield prefix
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, prefix + (i,))
+
+
+PATHS = [p for p in _paths(DOC) if p]
+EXTRA_SECTIONS = {
+    "sweep": {"parameter": "a", "values": {"from": 1, "to": 2, "num": 3}},
+    "bifurcation": {"parameter": "tau", "range": [0, 2],
+                    "collocation": {"intervals": 4, "degree": 2}},
+}
+
+
+def _set(doc, path, value):
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+
+
+def _delete(doc, path):
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    del node[path[-1]]
+
+
+@st.composite
+def mutated_studies(draw) -> bytes:
+    """A study file (bytes) made from BASE by one to three mutations."""
+    doc = copy.deepcopy(DOC)
+    for name, section in EXTRA_SECTIONS.items():
+        if draw(st.booleans()):
+            doc[name] = copy.deepcopy(section)
+    paths = [p for p in _paths(doc) if p]
+    for _ in range(draw(st.integers(1, 3))):
+        path = draw(st.sampled_from(paths))
+        action = draw(st.sampled_from(["value", "value", "number", "expression", "delete",
+                                       "key"]))
+        try:
+            if action == "value":
+                _set(doc, path, draw(values))
+            elif action == "number":
+                _set(doc, path, draw(numbers))
+            elif action == "expression":
+                _set(doc, path, draw(expressions))
+            elif action == "delete":
+                _delete(doc, path)
+            else:
+                parent = path[:-1]
+                node = doc
+                for k in parent:
+                    node = node[k]
+                if isinstance(node, dict):
+                    node[draw(texts | st.sampled_from(["rays", "rtol", "x", "tau"]))] = \
+                        draw(values)
+        except (KeyError, IndexError, TypeError):
+            pass                                   # the path went away in an earlier step
+        paths = [p for p in _paths(doc) if p]
+    try:
+        text = yaml.safe_dump(doc, allow_unicode=draw(st.booleans()), sort_keys=False)
+    except (yaml.YAMLError, ValueError, TypeError):
+        text = BASE
+    if draw(st.integers(0, 3)) == 0:               # raw damage: characters anywhere
+        pos = draw(st.integers(0, len(text)))
+        text = text[:pos] + draw(texts) + text[pos:]
+    return text.encode("utf-8", "surrogatepass")
+
+
+def _write(tmp_path, data: bytes) -> str:
+    path = tmp_path / "fuzz.yaml"
+    path.write_bytes(data)
+    return str(path)
+
+
+# --------------------------------------------------------------------------- the properties
+
+@settings(max_examples=150, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+                                 HealthCheck.data_too_large])
+@given(data=mutated_studies())
+def test_validate_keeps_the_contract(tmp_path, data):
+    assert_contract(contained(["validate", _write(tmp_path, data)]))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(phi=expressions | texts, t_end=st.none() | st.sampled_from(
+    ["nan", "inf", "-1", "0", "1e-320", "1e300", "0.5", "2", "x"]))
+def test_command_line_values_keep_the_contract(tmp_path, phi, t_end):
+    study = tmp_path / "s.yaml"
+    study.write_text(BASE)
+    args = ["test", str(study), "--phi", f"x={phi}", "--backend", "numpy"]
+    if t_end is not None:
+        args += ["--t-end", t_end]
+    out = contained(args)
+    if out["code"] == 1 and "verdict: failed" in out["stdout"]:
+        return          # exit 1 is the verdict 'failed' of a valid function (docs/report.md)
+    assert_contract(out)
+
+
+def test_the_harness_sees_hangs_memory_and_tracebacks(tmp_path, monkeypatch):
+    # the child's limits work: a command that allocates without bound or never ends is caught
+    import roa_cli.cli.validate as validate_module
+
+    def hog(study):
+        return [0] * (10 ** 10)
+
+    monkeypatch.setattr(validate_module, "summary", hog)
+    out = contained(["validate", str(tmp_path / "x.yaml")], memory=200_000_000)
+    assert out["code"] == 2                      # the missing file is found first
+    (tmp_path / "x.yaml").write_text(BASE)
+    out = contained(["validate", str(tmp_path / "x.yaml")], memory=200_000_000)
+    assert out["escaped"] == "MemoryError"
+
+    def spin(study):
+        while True:
+            pass
+
+    monkeypatch.setattr(validate_module, "summary", spin)
+    assert contained(["validate", str(tmp_path / "x.yaml")], seconds=1)["escaped"] == "timeout"
+
+
+# --------------------------------------------------------------------------- the long fuzz
+
+@pytest.mark.reproduce
+@settings(max_examples=2000, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+                                 HealthCheck.data_too_large])
+@given(data=mutated_studies())
+def test_long_fuzz_validate(tmp_path, data):
+    assert_contract(contained(["validate", _write(tmp_path, data)]))
+
+
+@pytest.mark.reproduce
+@settings(max_examples=150, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+                                 HealthCheck.data_too_large])
+@given(data=mutated_studies())
+def test_long_fuzz_scan(tmp_path, data):
+    """A valid mutation is scanned (small t_end): exit 0, 1 (a failed run, one line) or 2."""
+    path = _write(tmp_path, data)
+    out = contained(["scan", path, "-o", str(tmp_path / "r.h5"), "--quiet", "--t-end", "2"],
+                    seconds=120)
+    if os.path.exists(tmp_path / "r.h5"):
+        os.remove(tmp_path / "r.h5")
+    assert_contract(out, codes=(0, 1, 2))
+
+
+if __name__ == "__main__":                          # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q", "-m", "reproduce or not reproduce"]))
