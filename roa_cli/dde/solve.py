@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -309,8 +309,10 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     given, is called as progress(decided_count, active_count, t_chunk_end). ``backend``:
     "numba" | "numpy" | None (numba where available, see :func:`select_advance`).
     """
-    if table.batch > options.max_batch >= 1:
-        return _integrate_in_slices(system, table, options, norm, sink, ids, progress, backend)
+    rows = _rows_that_fit(system, options)
+    if table.batch > rows >= 1:
+        return _integrate_in_slices(system, table, replace(options, max_batch=rows), norm, sink,
+                                    ids, progress, backend)
     tab = TABLEAUS.get(options.method)
     if tab is None:
         raise InputError(f"unknown method '{options.method}' (known: {', '.join(TABLEAUS)})",
@@ -452,6 +454,23 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
                 buf[:, :hi - L] = buf[:, L:hi]
             k0 += L
     return collector.trajectories() if collector is not None else None
+
+
+#: bytes the output-sample buffers of one batch may take (a chunk of samples per row, plus the
+#: samples one step up to the smallest delay can add); larger batches go in slices
+BUFFER_BYTES = 256_000_000
+
+
+def _rows_that_fit(system, options: SolveOptions) -> int:
+    """options.max_batch, or fewer rows when their sample buffers would exceed BUFFER_BYTES
+    (a fine output_step): slicing changes no trajectory (batch invariance)."""
+    positive = [float(d) for d in system.delays if float(d) > 0]
+    cap = min(positive) if positive else 0.0
+    if options.h_max is not None:
+        cap = min(cap, options.h_max)
+    samples = options.chunk_time / options.output_step + cap / options.output_step + 4
+    per_row = samples * max(1, system.n) * 8.0
+    return max(1, min(options.max_batch, int(BUFFER_BYTES // per_row)))
 
 
 def _integrate_in_slices(system, table, options, norm, sink, ids, progress, backend):

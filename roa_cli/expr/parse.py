@@ -109,9 +109,9 @@ def _check_characters(src: str, where: dict) -> None:
         elif ch == "#":
             what, why = "'#'", " (Python would read the rest as a comment)"
         elif ord(ch) > 127:
-            what, why = f"the character {code} {ch!r}", (" (expressions are ASCII; a Unicode "
-                                                        "look-alike of a letter would be read "
-                                                        "as that letter)")
+            what, why = f"the character {code} {ch!r}", (" (expressions are ASCII: Python "
+                                                        "would read look-alikes such as "
+                                                        "U+FF41 as plain letters)")
         else:
             what, why = f"the character {ch!r}", ""
         raise ExpressionError(f"{what} is not allowed in an expression{why}",
@@ -160,6 +160,9 @@ class _Builder:
                 raise self.fail("integer literal too large", node)
             if isinstance(value, float) and not math.isfinite(value):
                 raise self.fail("number literal is not finite", node)
+            if value == 0 and literal is not None and re.match(r"^[0-9.]*[1-9]", literal):
+                raise self.fail(f"{literal} is too small for a double (it would be read as 0)",
+                                node)
             return Num(float(value))
         if isinstance(node, ast.Name):
             return self.name(node)

@@ -26,7 +26,10 @@ MAX_MODULI = 1_000_000             # (radius[1] - radius[0]) / step: moduli per 
 MAX_RADIUS = 1.0e150               # scan.radius[1]: norms square the values (1e150^2 < 1.8e308)
 MIN_RELATIVE_TOLERANCE = 1.0e-12   # scan.tolerance / radius[1]: double precision bisection
 MAX_OUTPUT_SAMPLES = 10_000_000    # t_end / output_step + 1 per trajectory
-MAX_STEPS = 100_000_000            # steps one trajectory must take at least (t_end / h cap)
+MAX_STEPS = 50_000_000             # steps one trajectory must take at least (t_end / h cap);
+                                   # the engine's SolveOptions.max_steps
+CHUNK_TIME = 20.0                  # the engine's SolveOptions.chunk_time (samples buffered)
+MAX_BUFFER_SAMPLES = 10_000_000    # (CHUNK_TIME + tau_max) / output_step per trajectory
 MAX_COLLOCATION_INTERVALS = 10_000
 MAX_COLLOCATION_DEGREE = 50
 MAX_COLLOCATION_UNKNOWNS = 1_000_000   # intervals * degree * states: the sparse Newton system

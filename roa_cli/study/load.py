@@ -128,15 +128,25 @@ def solver_limits(spec: SolverSpec, system: SystemSpec) -> Optional[tuple[str, s
                            "trajectory")
     if message is not None:
         return "output_step", message
+    try:
+        values = _values.system_values(system.parameters, system.constants)
+        positive = [d for d, _, _ in _values.delay_values(system.rhs, values) if d > 0]
+    except (ValueError, OverflowError, KeyError):
+        positive = []              # reported where the constants and delays are read
+    if positive:
+        buffered = (_limits.CHUNK_TIME + max(positive)) / spec.output_step
+        message = _limits.over(buffered, _limits.MAX_BUFFER_SAMPLES,
+                               "the samples one trajectory buffers, (20 + the largest delay) "
+                               "/ output_step,",
+                               f"{_limits.size_text(buffered * 8.0 * len(system.states))} per "
+                               "trajectory (the time-forward engine holds 20 time units of "
+                               "samples and the last delay window)")
+        if message is not None:
+            return "output_step", message
     if spec.method == "rk4":
         h, why = spec.h_fixed, "h_fixed"
     else:
         h, why = math.inf, ""
-        try:
-            values = _values.system_values(system.parameters, system.constants)
-            positive = [d for d, _, _ in _values.delay_values(system.rhs, values) if d > 0]
-        except (ValueError, OverflowError, KeyError):
-            positive = []          # reported where the constants and delays are read
         if positive:
             h, why = min(positive), "the smallest delay"
         if spec.h_max is not None and spec.h_max < h:

@@ -48,6 +48,8 @@ _Loader.add_implicit_resolver(
 #: the plain decimal spellings of numbers (YAML 1.2 core schema, plus ``inf``/``nan`` words)
 _DECIMAL = re.compile(r"""^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$"""
                       r"""|^[-+]?\.(?:inf|Inf|INF|nan|NaN|NAN)$""")
+#: a mantissa with a nonzero digit (a literal that must not be read as 0)
+_NONZERO = re.compile(r"^[-+]?[0-9.]*[1-9]")
 #: a leading zero, which YAML 1.1 reads as octal (``010`` is 8)
 _OCTAL = re.compile(r"^[-+]?0[0-9]")
 #: characters refused anywhere: C0 controls but tab, newline and carriage return; DEL; C1
@@ -209,6 +211,9 @@ class _Converter:
                 raise self.fail(f"'{node.value}' is not a plain decimal number: write numbers "
                                 "in decimal (0x10, 0b101, 0o17, 010, 1_000 and 1:30 are not "
                                 "accepted); quote it if it is text", node, path)
+            if isinstance(value, float) and value == 0 and _NONZERO.match(node.value):
+                raise self.fail(f"{node.value} is too small for a double (it would be read as "
+                                "0); the smallest positive number is about 5e-324", node, path)
             return YScalar(value, node.value, line)
         if isinstance(node, yaml.SequenceNode):
             if node.tag != _TAG + "seq":

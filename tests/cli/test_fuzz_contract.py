@@ -113,7 +113,8 @@ ALL_CHARS = st.characters(exclude_categories=()) | st.sampled_from("\x00\x07\x1b
                                                                    "\ud800\udcff#:{}[]&*!|>'\"%@`")
 
 numbers = st.one_of(st.sampled_from(EDGE_NUMBERS), st.integers(), st.floats(),
-                    st.integers(min_value=-10 ** 400, max_value=10 ** 400))
+                    st.integers(min_value=-10 ** 400, max_value=10 ** 400),
+                    st.integers(1, 50), st.floats(0.001, 100.0))     # and plausible values
 expressions = st.lists(st.sampled_from(TOKENS), min_size=1, max_size=12).map("".join) | \
     st.integers(1, 80).map(lambda n: "sin(" * n + "x" + ")" * n) | \
     st.integers(1, 120).map(lambda n: "(" * n + "x" + ")" * n)
@@ -142,6 +143,12 @@ EXTRA_SECTIONS = {
 }
 
 
+def _get(doc, path):
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
 def _set(doc, path, value):
     node = doc
     for k in path[:-1]:
@@ -165,9 +172,11 @@ def mutated_studies(draw) -> bytes:
             doc[name] = copy.deepcopy(section)
     paths = [p for p in _paths(doc) if p]
     for _ in range(draw(st.integers(1, 3))):
-        path = draw(st.sampled_from(paths))
-        action = draw(st.sampled_from(["value", "value", "number", "expression", "delete",
-                                       "key"]))
+        leaves = [p for p in paths if not isinstance(_get(doc, p), (dict, list))
+                  and p != ("format",)]
+        path = draw(st.sampled_from(leaves if draw(st.integers(0, 9)) else paths))
+        action = draw(st.sampled_from(["value", "number", "number", "number", "expression",
+                                       "expression", "delete", "key"]))
         try:
             if action == "value":
                 _set(doc, path, draw(values))
@@ -192,7 +201,7 @@ def mutated_studies(draw) -> bytes:
         text = yaml.safe_dump(doc, allow_unicode=draw(st.booleans()), sort_keys=False)
     except (yaml.YAMLError, ValueError, TypeError):
         text = BASE
-    if draw(st.integers(0, 3)) == 0:               # raw damage: characters anywhere
+    if draw(st.integers(0, 7)) == 0:               # raw damage: characters anywhere
         pos = draw(st.integers(0, len(text)))
         text = text[:pos] + draw(texts) + text[pos:]
     return text.encode("utf-8", "surrogatepass")

@@ -138,6 +138,18 @@ def test_non_decimal_expression_literals_are_refused(literal):
             key="system.rhs.x", cls=ExpressionError)
 
 
+def test_literals_that_underflow_to_zero_are_refused():
+    # 2e-400 is read as 0.0: a delay of 2e-400 would silently be no delay
+    refused(BASE.replace("tau: 1}", "tau: 2e-400}"), match="too small for a double",
+            key="system.parameters.tau")
+    refused(BASE.replace("-a*x", "-1e-400*x"), match="too small for a double",
+            key="system.rhs.x", cls=ExpressionError)
+    study = load_study_text(BASE.replace("{a: 1,", "{a: 1e-320,"))
+    assert study.system.parameters["a"] == 1e-320            # subnormals are numbers
+    assert load_study_text(BASE.replace("tau: 1}", "tau: 0.0e-400}")).system.parameters[
+        "tau"] == 0
+
+
 # --------------------------------------------------------------------------- expressions
 
 def test_hash_inside_a_quoted_expression_is_refused_not_cut():
@@ -204,6 +216,8 @@ def test_basis_degree():
     ("radius: [0, 3]", "radius: [0, 1e308]", "scan.radius", "above the limit of 1e+150"),
     ("tolerance: 0.1", "tolerance: 1e-320", "scan.tolerance", "cannot get that fine"),
     ("t_end: 5", "t_end: 5\n  output_step: 1e-7", "solver.output_step", "MB per trajectory"),
+    ("t_end: 5", "t_end: 1e-313\n  output_step: 1e-314", "solver.output_step",
+     "the time-forward engine holds 20 time units"),
     ("t_end: 5", "t_end: 1e9\n  output_step: 1000", "solver.t_end", "per trajectory at"),
     ("t_end: 5", "t_end: 5\n  method: rk4\n  h_fixed: 1e-12", "solver.t_end", "h_fixed"),
     ("t_end: 5", "t_end: 5\n  h_max: 1e-300", "solver.t_end", "h_max"),
@@ -228,6 +242,28 @@ def test_collocation_sizes():
         assert match in str(pytest.raises(StudyError, load_study_text, BASE + bif % (ints, deg))
                             .value)
     assert load_study_text(BASE + bif % ("40", "4")).bifurcation.intervals == 40
+
+
+def test_limits_match_the_engine():
+    from roa_cli.dde.solve import SolveOptions
+
+    assert limits.CHUNK_TIME == SolveOptions().chunk_time
+    assert limits.MAX_STEPS == SolveOptions().max_steps
+
+
+def test_fine_output_steps_go_in_slices():
+    # a batch whose sample buffers would exceed BUFFER_BYTES is integrated in slices (each
+    # trajectory's numbers do not depend on its batch)
+    from types import SimpleNamespace
+
+    from roa_cli.dde.solve import BUFFER_BYTES, SolveOptions, _rows_that_fit
+
+    system = SimpleNamespace(delays=(1.0,), n=2)
+    assert _rows_that_fit(system, SolveOptions()) == 4096
+    fine = SolveOptions(output_step=1e-4)
+    rows = _rows_that_fit(system, fine)
+    assert rows * (21 / 1e-4 + 4) * 2 * 8 <= BUFFER_BYTES < (rows + 1) * (21 / 1e-4 + 4) * 16
+    assert _rows_that_fit(system, SolveOptions(output_step=1e-7)) == 1
 
 
 def test_limit_messages_say_what_it_costs():
