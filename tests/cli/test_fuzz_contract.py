@@ -12,76 +12,21 @@ from __future__ import annotations
 
 import copy
 import os
-import pickle
-import resource
-import signal
 import sys
 
 import pytest
 import yaml
-from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import roa_cli.cli.test  # noqa: F401 - imported once here, not in every child
-import roa_cli.cli.validate  # noqa: F401
-from roa_cli.cli.main import main
 from roa_cli.study import limits
+from tests.cli._contained import contained
 from tests.study.test_input_validation import BASE
-
-#: the seconds and the extra address space (bytes) one case may use
-SECONDS = 20
-MEMORY = 1_500_000_000
 
 DOC = yaml.safe_load(BASE)
 
 
-# --------------------------------------------------------------------------- the child
-
-def _vm_size() -> int:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-
-
-def contained(args: list[str], seconds: int = SECONDS, memory: int = MEMORY) -> dict:
-    """Run ``roa ARGS`` in a forked child under an alarm and RLIMIT_AS; returns exit code,
-    stdout, stderr and the type of any exception that escaped (``timeout`` when killed)."""
-    read_fd, write_fd = os.pipe()
-    limit = _vm_size() + memory
-    pid = os.fork()
-    if pid == 0:                                   # the child never returns
-        try:
-            os.close(read_fd)
-            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-            signal.signal(signal.SIGALRM, signal.SIG_DFL)
-            signal.alarm(seconds)
-            result = CliRunner().invoke(main, args, catch_exceptions=True)
-            escaped = None
-            if result.exception is not None and not isinstance(result.exception, SystemExit):
-                escaped = type(result.exception).__name__
-            out = {"code": result.exit_code, "stdout": result.stdout, "stderr": result.stderr,
-                   "escaped": escaped}
-        except BaseException as exc:               # noqa: BLE001 - reported to the parent
-            out = {"code": None, "stdout": "", "stderr": "", "escaped": type(exc).__name__}
-        try:
-            os.write(write_fd, pickle.dumps(out))
-        finally:
-            os._exit(0)
-    os.close(write_fd)
-    chunks = []
-    while True:
-        chunk = os.read(read_fd, 1 << 16)
-        if not chunk:
-            break
-        chunks.append(chunk)
-    os.close(read_fd)
-    _, status = os.waitpid(pid, 0)
-    if os.WIFSIGNALED(status):
-        sig = os.WTERMSIG(status)
-        return {"code": None, "stdout": "", "stderr": "",
-                "escaped": "timeout" if sig == signal.SIGALRM else f"signal {sig}"}
-    return pickle.loads(b"".join(chunks))
-
+# --------------------------------------------------------------------------- the contract
 
 def assert_contract(out: dict, codes=(0, 2)) -> None:
     assert out["escaped"] is None, out
@@ -239,26 +184,15 @@ def test_command_line_values_keep_the_contract(tmp_path, phi, t_end):
     assert_contract(out)
 
 
-def test_the_harness_sees_hangs_memory_and_tracebacks(tmp_path, monkeypatch):
+def test_the_harness_sees_hangs_and_memory_blowups(tmp_path):
     # the child's limits work: a command that allocates without bound or never ends is caught
-    import roa_cli.cli.validate as validate_module
-
-    def hog(study):
-        return [0] * (10 ** 10)
-
-    monkeypatch.setattr(validate_module, "summary", hog)
-    out = contained(["validate", str(tmp_path / "x.yaml")], memory=200_000_000)
-    assert out["code"] == 2                      # the missing file is found first
-    (tmp_path / "x.yaml").write_text(BASE)
-    out = contained(["validate", str(tmp_path / "x.yaml")], memory=200_000_000)
+    path = tmp_path / "x.yaml"
+    assert contained(["validate", str(path)], hook="hog")["code"] == 2   # no file: refused
+    path.write_text(BASE)
+    assert contained(["validate", str(path)])["code"] == 0
+    out = contained(["validate", str(path)], memory=200_000_000, hook="hog")
     assert out["escaped"] == "MemoryError"
-
-    def spin(study):
-        while True:
-            pass
-
-    monkeypatch.setattr(validate_module, "summary", spin)
-    assert contained(["validate", str(tmp_path / "x.yaml")], seconds=1)["escaped"] == "timeout"
+    assert contained(["validate", str(path)], seconds=1, hook="spin")["escaped"] == "timeout"
 
 
 # --------------------------------------------------------------------------- the long fuzz
