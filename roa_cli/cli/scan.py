@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import logging
+import math
 
 import click
 
 from roa_cli.errors import InputError, IntegrationError
+from roa_cli.study.limits import MAX_GRID_POINTS, MAX_RAYS
 
 from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import (backend_option, count_undecided_option, families_option,
@@ -32,7 +34,14 @@ def parse_grid(items) -> dict | None:
                              key="--grid") from None
         if not (lo < hi and num >= 2):
             raise InputError(f"--grid {item}: need LO < HI and NUM >= 2", key="--grid")
+        if not (math.isfinite(lo) and math.isfinite(hi)) or num > MAX_GRID_POINTS:
+            raise InputError(f"--grid {item}: need finite LO and HI and NUM <= "
+                             f"{MAX_GRID_POINTS}", key="--grid")
         out[name.strip()] = (lo, hi, num)
+    points = math.prod(num for _, _, num in out.values())
+    if points > MAX_GRID_POINTS:
+        raise InputError(f"the --grid axes give {points} points, above the limit of "
+                         f"{MAX_GRID_POINTS} (one simulation each)", key="--grid")
     return out
 
 
@@ -84,7 +93,7 @@ def _a_failure_reason(output: str, families: list[str]) -> str:
 @study_argument
 @output_option
 @families_option
-@click.option("--rays", type=click.IntRange(min=1), default=None,
+@click.option("--rays", type=click.IntRange(min=1, max=MAX_RAYS), default=None,
               help="Rays of the star scheme (default: the study's scan.rays).")
 @click.option("--scheme", type=click.Choice(["star", "grid", "random"]), default=None,
               help="Override the study's scan.scheme.")
@@ -93,7 +102,7 @@ def _a_failure_reason(output: str, families: list[str]) -> str:
 @click.option("--refine", is_flag=True,
               help="Star: a finer modulus step below each crossing and finer rays around the "
                    "best ones; reports how much each bound went down.")
-@click.option("--lookahead", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--lookahead", type=click.IntRange(min=1, max=1000), default=1, show_default=True,
               help="Star: moduli per ray and round (more parallel work, more simulations).")
 @count_undecided_option
 @click.option("--float32", is_flag=True, help="Store trajectory samples as float32.")

@@ -6,6 +6,7 @@ such, merged with R_hat^LC along the periodic-orbit branches of ``roa bifurcate`
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 
 import click
@@ -14,6 +15,7 @@ from roa_cli.cli.errors import emit_json, handle_errors, set_kept
 from roa_cli.cli.options import (backend_option, families_option, json_option, output_option,
                                 plots_options, quiet_option, study_argument, t_end_option,
                                 verbose_option)
+from roa_cli.study.limits import MAX_RAYS, MAX_SWEEP_VALUES
 
 
 def _values(ctx, param, value):
@@ -26,13 +28,22 @@ def _values(ctx, param, value):
             n = int(n)
             if n < 1:
                 raise ValueError
-            if n == 1:
-                return (float(a),)
+            if n > MAX_SWEEP_VALUES:
+                raise click.BadParameter(f"NUM = {n} is above the limit of {MAX_SWEEP_VALUES} "
+                                         "values (each is a whole scan)", ctx=ctx, param=param)
             a, b = float(a), float(b)
+            if not (math.isfinite(a) and math.isfinite(b)):
+                raise click.BadParameter(f"FROM and TO must be finite numbers, got {value!r}",
+                                         ctx=ctx, param=param)
+            if n == 1:
+                return (a,)
             return tuple(a + (b - a) * k / (n - 1) for k in range(n - 1)) + (b,)
         vals = tuple(float(v) for v in value.split(",") if v.strip())
-        if not vals:
+        if not vals or len(vals) > MAX_SWEEP_VALUES:
             raise ValueError
+        if not all(math.isfinite(v) for v in vals):
+            raise click.BadParameter(f"values must be finite numbers, got {value!r}", ctx=ctx,
+                                     param=param)
         return vals
     except ValueError:
         raise click.BadParameter(f"expected V1,V2,... or FROM:TO:NUM, got {value!r}",
@@ -45,7 +56,7 @@ def _values(ctx, param, value):
 @families_option
 @click.option("--values", callback=_values, default=None, metavar="V1,V2,..|FROM:TO:NUM",
               help="Override sweep.values.")
-@click.option("--rays", type=click.IntRange(min=1), default=None,
+@click.option("--rays", type=click.IntRange(min=1, max=MAX_RAYS), default=None,
               help="Rays of the star scheme at each value (default: scan.rays).")
 @click.option("--half-rays", is_flag=True,
               help="Only directions with angle in [0, pi): p > 0 for a one-parameter family "

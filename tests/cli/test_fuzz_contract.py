@@ -152,6 +152,38 @@ def mutated_studies(draw) -> bytes:
     return text.encode("utf-8", "surrogatepass")
 
 
+#: well-formed rhs expressions: the numerical faults (log or sqrt of negative states, exp
+#: overflow, division by zero, powers) of studies that validate
+rhs_terms = st.recursive(
+    st.sampled_from(["x", "x(t - tau)", "a", "1", "0.5", "1e308", "1e-300", "0"]),
+    lambda inner: st.one_of(
+        st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "**"]), inner)
+        .map(lambda t: f"({t[0]} {t[1]} {t[2]})"),
+        st.tuples(st.sampled_from(["sin", "log", "exp", "sqrt", "abs", "tanh", "cosh"]), inner)
+        .map(lambda t: f"{t[0]}({t[1]})")), max_leaves=6)
+NUMERIC_KEYS = [("solver", "rtol"), ("solver", "atol"), ("solver", "t_end"),
+                ("solver", "converged_below"), ("solver", "diverged_above"),
+                ("solver", "escaped_above"), ("solver", "output_step"), ("solver", "h_max"),
+                ("scan", "rays"), ("scan", "step"), ("scan", "tolerance"),
+                ("system", "parameters", "a"), ("system", "parameters", "tau")]
+
+
+@st.composite
+def numeric_studies(draw) -> bytes:
+    """BASE with an arbitrary rhs of the state and its delayed value, and numbers at the
+    limits for solver, scan and parameter keys: most of them validate, so the fuzz reaches
+    the simulation."""
+    doc = copy.deepcopy(DOC)
+    if draw(st.booleans()):
+        doc["system"]["rhs"]["x"] = draw(rhs_terms.filter(lambda e: "x(t - tau)" in e))
+    for _ in range(draw(st.integers(0, 3))):
+        path = draw(st.sampled_from(NUMERIC_KEYS))
+        _set(doc, path, draw(numbers))
+    if draw(st.booleans()):
+        doc["solver"]["method"] = draw(st.sampled_from(["rk45", "bs23", "rk4", "tsit5"]))
+    return yaml.safe_dump(doc, sort_keys=False).encode()
+
+
 def _write(tmp_path, data: bytes) -> str:
     path = tmp_path / "fuzz.yaml"
     path.write_bytes(data)
@@ -210,7 +242,7 @@ def test_long_fuzz_validate(tmp_path, data):
 @settings(max_examples=150, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                                  HealthCheck.data_too_large])
-@given(data=mutated_studies())
+@given(data=mutated_studies() | numeric_studies())
 def test_long_fuzz_scan(tmp_path, data):
     """A valid mutation is scanned (small t_end): exit 0, 1 (a failed run, one line) or 2."""
     path = _write(tmp_path, data)

@@ -92,3 +92,20 @@ def test_exploding_rhs_ends_with_the_step_history_cap(roa, tmp_path):
     # failed; now the cap ends the run (exit 1, one line)
     path = write(tmp_path, BASE.replace("- x**3", "- 1e308*x**3"))
     one_line(roa("scan", path, "-o", tmp_path / "r.h5", "--quiet"), 1, "the steps became tiny")
+
+
+@pytest.mark.parametrize("args, part", [
+    (["sweep", "{s}", "-o", "{o}", "--values", "0:1:1000000000"], "above the limit of 10000"),
+    (["sweep", "{s}", "-o", "{o}", "--values", "nan,1"], "finite"),
+    (["scan", "{s}", "-o", "{o}", "--rays", "1000000000"], "1<=x<=100000"),
+    (["scan", "{s}", "-o", "{o}", "--lookahead", "0"], "--lookahead"),
+    (["scan", "{s}", "-o", "{o}", "--grid", "p=0:1:100000", "--grid", "q=0:1:100000"],
+     "above the limit of 10000000"),
+    (["scan", "{s}", "-o", "{o}", "--grid", "p=0:inf:10"], "finite"),
+    (["nope"], "No such command"),
+])
+def test_command_line_sizes_and_usage_errors_are_one_line(roa, tmp_path, args, part):
+    study = write(tmp_path, BASE + "sweep:\n  parameter: a\n  values: [1, 2]\n")
+    args = [a.format(s=study, o=tmp_path / "r.h5") for a in args]
+    one_line(roa(*args), 2, part)
+    assert not (tmp_path / "r.h5").exists()
