@@ -12,10 +12,12 @@ import multiprocessing
 import os
 import resource
 import signal
+import traceback
 
 from click.testing import CliRunner
 
-import roa_cli.cli.test  # noqa: F401 - imported once in the fork server
+import roa_cli.cli.scan  # noqa: F401 - imported once in the fork server
+import roa_cli.cli.test  # noqa: F401
 import roa_cli.cli.validate  # noqa: F401
 from roa_cli.cli.main import main
 
@@ -49,11 +51,12 @@ def _child(args, seconds, memory, hook, conn) -> None:
         if hook is not None:                       # for the harness's own test
             roa_cli.cli.validate.summary = _HOOKS[hook]
         result = CliRunner().invoke(main, args, catch_exceptions=True)
-        escaped = None
+        escaped, where = None, ""
         if result.exception is not None and not isinstance(result.exception, SystemExit):
             escaped = type(result.exception).__name__
+            where = "".join(traceback.format_exception(*result.exc_info)[-3:])
         out = {"code": result.exit_code, "stdout": result.stdout, "stderr": result.stderr,
-               "escaped": escaped}
+               "escaped": escaped, "where": where}
     except BaseException as exc:                   # noqa: BLE001 - reported to the parent
         out = {"code": None, "stdout": "", "stderr": "", "escaped": type(exc).__name__}
     conn.send(out)

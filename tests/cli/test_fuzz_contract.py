@@ -16,7 +16,7 @@ import sys
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from roa_cli.study import limits
@@ -244,10 +244,24 @@ def test_long_fuzz_validate(tmp_path, data):
                                  HealthCheck.data_too_large])
 @given(data=mutated_studies() | numeric_studies())
 def test_long_fuzz_scan(tmp_path, data):
-    """A valid mutation is scanned (small t_end): exit 0, 1 (a failed run, one line) or 2."""
+    """A valid mutation is scanned (small t_end): exit 0, 1 (a failed run, one line) or 2.
+
+    Studies that are valid but ask for long work (many moduli per ray, a fine output step)
+    are left out: a long run is not a hang."""
+    from roa_cli.errors import InputError
+    from roa_cli.study.load import load_study_text
+
+    try:
+        study = load_study_text(data.decode("utf-8"))
+    except (InputError, UnicodeDecodeError):
+        pass                                   # refused: the command must refuse it too
+    else:
+        scan, solver = study.scan, study.solver
+        assume(scan is None or (scan.radius[1] - scan.radius[0]) / scan.step <= 200)
+        assume(2.0 / min(solver.output_step, solver.h_fixed) <= 1e5)
     path = _write(tmp_path, data)
-    out = contained(["scan", path, "-o", str(tmp_path / "r.h5"), "--quiet", "--t-end", "2"],
-                    seconds=120)
+    out = contained(["scan", path, "-o", str(tmp_path / "r.h5"), "--quiet", "--t-end", "2",
+                     "--rays", "2"], seconds=120)
     if os.path.exists(tmp_path / "r.h5"):
         os.remove(tmp_path / "r.h5")
     assert_contract(out, codes=(0, 1, 2))
