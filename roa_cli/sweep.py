@@ -47,14 +47,16 @@ STATUSES = ("bounded", "no bound found", "unstable", "failed", "pending")
 
 # --------------------------------------------------------------------------- studies at v
 def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = None,
-                  rays: Optional[int] = None, families: Optional[tuple[str, ...]] = None) -> str:
+                  rays: Optional[int] = None, families: Optional[tuple[str, ...]] = None,
+                  equilibrium: Optional[np.ndarray] = None) -> str:
     """A study file (YAML text) of ``study`` with some parameters set: the system, norm,
     families (all, or ``families``), scan and solver sections; no bifurcation or sweep.
 
     Built from the resolved study (roa_cli.study.load.study_to_json), so it resolves to the
-    same study up to the overrides (tested: equal hashes without overrides).
+    same study up to the overrides (tested: equal hashes without overrides). ``equilibrium``
+    (n,): exact values of x_e at the overrides (the sweep's Newton result).
     """
-    from roa_cli.study.load import study_to_json
+    from roa_cli.study.load import equilibrium_yaml, study_to_json
 
     js = study_to_json(study)
     unknown = [k for k in overrides if k not in js["system"]["parameters"]]
@@ -62,8 +64,14 @@ def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = N
         raise InputError(f"'{unknown[0]}' is not a parameter of the study", key="sweep.parameter")
     for k, v in overrides.items():
         js["system"]["parameters"][k] = float(v)
-    if js["system"]["equilibrium"] is None:
+    if equilibrium is not None:
+        js["system"]["equilibrium"] = [float(v) for v in equilibrium]
+    elif js["system"]["equilibrium"] is None:
         del js["system"]["equilibrium"]
+    else:
+        js["system"]["equilibrium"] = equilibrium_yaml(js["system"]["equilibrium"])
+    if js["system"]["domain"] is None:
+        del js["system"]["domain"]
     norm = js["norm"]
     if norm.pop("history_auto"):
         norm["history"] = "auto"
@@ -92,6 +100,8 @@ def study_text_at(study, overrides: dict[str, float], *, odd: Optional[bool] = N
                 del scan["grid"]
         out["scan"] = scan
     solver = {k: v for k, v in js["solver"].items() if v is not None}
+    if solver.pop("t_end_auto", False):
+        solver["t_end"] = "auto"
     if len(solver.get("diverged_above", ())) == 1:        # one value for every state
         solver["diverged_above"] = solver["diverged_above"][0]
     out["solver"] = solver
@@ -129,22 +139,20 @@ class Stability:
 def stability_at(study, parameter: str, value: float) -> Stability:
     """Newton for x_e at ``parameter = value`` from the study's equilibrium (or 0), then the
     rightmost characteristic roots of the linearisation (docs/bifurcation.md)."""
-    from roa_cli.bifurcation.equilibria import EquilibriumError, linearise, refine_equilibrium
-    from roa_cli.bifurcation.roots import rightmost_roots
+    from roa_cli.equilibrium import local_stability, resolve
     from roa_cli.system import compile_system
 
     system = compile_system(study.system, {parameter: value})
-    x0 = np.zeros(system.n) if study.system.equilibrium is None \
-        else np.asarray(study.system.equilibrium, dtype=float)
+    where = study.where("system.equilibrium")
     try:
-        xe = refine_equilibrium(system, x0)
-    except EquilibriumError as exc:
-        raise StudyError(f"no equilibrium near {x0.tolist()} at {parameter} = {value:g} ({exc})",
-                         **study.where("system.equilibrium")) from None
-    moved = bool(np.max(np.abs(xe - x0)) > 1e-8 * (1.0 + np.max(np.abs(x0))))
-    roots = rightmost_roots(linearise(system, xe), 2)
-    lam = complex(roots.roots[0]) if roots.roots.size else None
-    return Stability(float(value), xe, roots.unstable_count(), lam, moved)
+        point = resolve(study.system, system, where, follow=True)
+    except StudyError as exc:
+        raise StudyError(f"at {parameter} = {value:g}: {exc.message}", **where) from None
+    xe = point.x
+    moved = point.how == "guess" and study.system.equilibrium is not None \
+        and not study.system.equilibrium_guess
+    ls = local_stability(system, xe)
+    return Stability(float(value), xe, ls.unstable, ls.rightmost, moved)
 
 
 # --------------------------------------------------------------------------- results
@@ -176,6 +184,10 @@ class SweepPoint:
     seconds: float = 0.0
     run_file: str = ""
     reason: str = ""
+    #: the lower bound of ``roa lower`` at this value (``roa sweep --lower``; None: not
+    #: computed, or the method does not apply: ``lower_note`` says why)
+    R_check: Optional[float] = None
+    lower_note: str = ""
 
     def _min(self, key, verified_only=False):
         best = None
@@ -211,7 +223,8 @@ class SweepPoint:
                 "R_hat_T_family": None if sb is None else sb[1],
                 "families": {k: v.to_json() for k, v in self.families.items()},
                 "trajectories": self.trajectories, "seconds": round(self.seconds, 3),
-                "run_file": self.run_file or None, "reason": self.reason or None}
+                "run_file": self.run_file or None, "reason": self.reason or None,
+                "R_check": self.R_check, "lower_note": self.lower_note or None}
 
 
 @dataclass
@@ -275,6 +288,9 @@ def _create_group(f: h5py.File, res: SweepResult, params: dict[str, int]) -> h5p
     ds("trajectories", (V,), "i8", "trajectories simulated at this value", "1", 0)
     ds("seconds", (V,), "f8", "wall time of this value", "s", np.nan)
     ds("run_file", (V,), TEXT, "the run file of the study at this value (empty: not kept)", "")
+    ds("R_check", (V,), "f8", "lower bound R_check of roa lower (NaN: not computed or not "
+       "applicable)", "norm", np.nan)
+    ds("lower_note", (V,), TEXT, "why there is no R_check (roa sweep --lower)", "")
     fg = g.create_group("families")
     for name in res.families:
         h = fg.create_group(name)
@@ -308,6 +324,8 @@ def _write_point(g: h5py.Group, i: int, pt: SweepPoint) -> None:
     g["trajectories"][i] = pt.trajectories
     g["seconds"][i] = pt.seconds
     g["run_file"][i] = pt.run_file
+    g["R_check"][i] = np.nan if pt.R_check is None else pt.R_check
+    g["lower_note"][i] = pt.lower_note
     for name, fa in pt.families.items():
         h = g["families"][name]
         for key in ("R_hat", "R_hat_T", "t_min"):
@@ -356,6 +374,9 @@ def read_sweep(f: h5py.File) -> Optional[SweepResult]:
                         trajectories=int(a["trajectories"][i]),
                         seconds=float(np.nan_to_num(a["seconds"][i])),
                         run_file=_str(a["run_file"][i]), reason=_str(a["reason"][i]))
+        if "R_check" in g:           # sweeps written before roa sweep --lower have none
+            pt.R_check = _opt(g["R_check"][i])
+            pt.lower_note = _str(g["lower_note"][i])
         if pt.status in ("bounded", "no bound found"):
             for name in fams:
                 h = fa[name]
@@ -407,14 +428,16 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
               secondary: Optional[bool] = None, keep_runs: Optional[str] = None,
               backend: Optional[str] = None, refine: bool = False,
               on_value: Optional[Callable[[SweepPoint, int, int], None]] = None,
-              progress_factory: Optional[Callable[[str], object]] = None) -> SweepResult:
+              progress_factory: Optional[Callable[[str], object]] = None,
+              lower: bool = False) -> SweepResult:
     """Sweep the study's ``sweep`` parameter (see the module docstring) into ``path``.
 
     ``families``/``values`` override the study's sweep section; ``rays``, ``half_rays``
     (directions with angle in [0, pi) only: p > 0 for one parameter) the scan's;
     ``secondary`` None = when available; ``keep_runs`` a directory where the per-value run
     files stay (default: they are deleted after their bounds are read). ``on_value(point, i,
-    count)`` is called after each value.
+    count)`` is called after each value. ``lower``: R_check (roa_cli.lower) at each value
+    where x_e is stable.
     """
     from roa_cli.report.read import read_primary
     from roa_cli.scan.run import run_scan
@@ -442,7 +465,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
                          key="--secondary")
     settings = {"families": list(names), "rays": rays, "half_rays": bool(half_rays),
                 "solver": dict(solver_overrides or {}), "secondary": use_secondary,
-                "refine": bool(refine), "scan": json.loads(json.dumps(
+                "refine": bool(refine), "lower": bool(lower), "scan": json.loads(json.dumps(
                     {k: getattr(study.scan, k) for k in ("scheme", "rays", "radius", "step",
                                                           "tolerance")}))}
     res = SweepResult(spec.parameter, names, [SweepPoint(v) for v in vals],
@@ -451,7 +474,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
     workdir = keep_runs or tempfile.mkdtemp(prefix="roa-sweep-")
     os.makedirs(workdir, exist_ok=True)
     try:
-        with open_run(path, study) as f:
+        with open_run(path, study, replaces=("sweep",)) as f:
             old = read_sweep(f)
             reuse = {}
             if old is not None and _settings_key(old.settings) == _settings_key(settings) and \
@@ -470,7 +493,7 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
                 t1 = time.perf_counter()
                 _one_value(study, spec.parameter, pt, names, rays, half_rays, solver_overrides,
                            use_secondary, workdir, keep_runs is not None, backend, refine,
-                           run_scan, read_run, read_primary, progress_factory)
+                           run_scan, read_run, read_primary, progress_factory, lower)
                 pt.seconds = time.perf_counter() - t1
                 _write_point(g, i, pt)
                 if on_value:
@@ -485,15 +508,13 @@ def run_sweep(study, path: str, *, families: Optional[tuple[str, ...]] = None,
 
 def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_overrides,
                use_secondary, workdir, keep, backend, refine, run_scan, read_run, read_primary,
-               progress_factory) -> None:
+               progress_factory, lower=False) -> None:
     v = pt.value
     stab = stability_at(study, parameter, v)
     pt.stable, pt.unstable, pt.rightmost = stab.stable, stab.unstable, stab.rightmost
     if stab.moved:
-        pt.status = "failed"
-        pt.reason = (f"the equilibrium moves to {stab.x_e.tolist()} at {parameter} = {v:g}; "
-                     "norms are measured from the study's equilibrium")
-        return
+        pt.reason = (f"x_e moves to {stab.x_e.tolist()} at {parameter} = {v:g} (Newton from "
+                     "the study's equilibrium); bounds are measured from there")
     if not stab.stable:
         pt.status = "unstable"
         lam = stab.rightmost
@@ -503,7 +524,7 @@ def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_
                      + "; R_X = 0, no bound")
         return
     st_v = study_at(study, {parameter: v}, odd=True if half_rays else None, rays=rays,
-                    families=names)
+                    families=names, equilibrium=stab.x_e)
     run_path = os.path.join(workdir, f"{parameter}={v:.12g}.h5")
     if os.path.exists(run_path):
         os.remove(run_path)
@@ -526,3 +547,15 @@ def _one_value(study, parameter, pt: SweepPoint, names, rays, half_rays, solver_
                 fa.R_hat_T, fa.t_min, fa.verified = sec["R_hat_T"], sec["t_min"], sec["verified"]
     pt.status = "bounded" if pt.R_hat is not None else "no bound found"
     pt.run_file = os.path.abspath(run_path) if keep else ""
+    if lower:
+        _lower_at(st_v, pt)
+
+
+def _lower_at(study_v, pt: SweepPoint) -> None:
+    """R_check of the study at one sweep value, or why the method does not apply there."""
+    from roa_cli.lower.run import lower_bound
+
+    try:
+        pt.R_check = float(lower_bound(study_v).R_check)
+    except InputError as exc:          # the method's refusals (docs/lower.md, section 0)
+        pt.lower_note = exc.message

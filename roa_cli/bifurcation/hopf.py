@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from roa_cli.bifurcation.branch import Branch, Crossing, ParameterFamily
-from roa_cli.bifurcation.equilibria import EquilibriumError
 from roa_cli.bifurcation.roots import refine_root
 from roa_cli.errors import RoaError
 
@@ -56,6 +55,8 @@ class HopfPoint:
     residual: float
     vector: np.ndarray
     method: str = "newton"
+    #: pairs of roots crossing together (2 at a double Hopf point of a symmetric system)
+    multiplicity: int = 1
 
     @property
     def direction(self) -> str:
@@ -72,6 +73,7 @@ class RealCrossing:
     residual: float
     vector: np.ndarray
     method: str = "newton"
+    multiplicity: int = 1
 
     @property
     def direction(self) -> str:
@@ -116,7 +118,7 @@ def newton_hopf(family: ParameterFamily, p0: float, omega0: float,
             D = family.char_matrix(1j * om, p)
             Dl = family.linear_at(p).char_matrix_dlam(1j * om)
             Dp = family.dchar_dp(1j * om, p)
-        except EquilibriumError:
+        except RoaError:   # no equilibrium at p, or p outside the system's domain
             return p, om, v, math.inf, False
         r1 = D @ v
         r2 = c.conj() @ v - 1.0
@@ -143,7 +145,7 @@ def newton_hopf(family: ParameterFamily, p0: float, omega0: float,
     try:
         vn = v / np.linalg.norm(v)
         res = float(np.linalg.norm(family.char_matrix(1j * om, p) @ vn))
-    except EquilibriumError:
+    except RoaError:   # no equilibrium at p, or p outside the system's domain
         return p, om, v, math.inf, False
     return p, om, vn, res, ok
 
@@ -162,7 +164,7 @@ def newton_real(family: ParameterFamily, p0: float, v0: np.ndarray | None = None
         try:
             D = family.char_matrix(0.0, p).real
             Dp = family.dchar_dp(0.0, p).real
-        except EquilibriumError:
+        except RoaError:   # no equilibrium at p, or p outside the system's domain
             return p, v, math.inf, False
         G = np.concatenate([D @ v, [c @ v - 1.0]])
         J = np.zeros((n + 1, n + 1))
@@ -181,7 +183,7 @@ def newton_real(family: ParameterFamily, p0: float, v0: np.ndarray | None = None
     try:
         vn = v / np.linalg.norm(v)
         res = float(np.linalg.norm(family.char_matrix(0.0, p).real @ vn))
-    except EquilibriumError:
+    except RoaError:   # no equilibrium at p, or p outside the system's domain
         return p, v, math.inf, False
     return p, vn, res, ok
 
@@ -251,6 +253,26 @@ def refine_crossings(family: ParameterFamily, branch: Branch):
             speed = root_speed(family, 0.0, p, v)
             real.append(RealCrossing(value=p, d_lambda_dp=speed.real, residual=res,
                                      vector=np.real(v), method=method))
-    hopf.sort(key=lambda h: h.value)
-    real.sort(key=lambda r: r.value)
-    return hopf, real
+    return _merged(hopf, "omega"), _merged(real, None)
+
+
+#: two refined crossings are one multiple point when value (and omega) agree to this (relative)
+SAME_POINT = 1.0e-8
+
+
+def _merged(points: list, freq: str | None) -> list:
+    """Sorted by value; crossings refined to the same point (several root pairs crossing at
+    once) become one point whose ``multiplicity`` counts them."""
+    out: list = []
+    for pt in sorted(points, key=lambda h: h.value):
+        for i, q in enumerate(out):
+            same = abs(q.value - pt.value) <= SAME_POINT * max(1.0, abs(pt.value))
+            if freq is not None:
+                same &= abs(getattr(q, freq) - getattr(pt, freq)) <= \
+                    SAME_POINT * max(1.0, abs(getattr(pt, freq)))
+            if same:
+                out[i] = replace(q, multiplicity=q.multiplicity + pt.multiplicity)
+                break
+        else:
+            out.append(pt)
+    return out

@@ -105,7 +105,10 @@ def _a_failure_reason(output: str, families: list[str]) -> str:
 @click.option("--lookahead", type=click.IntRange(min=1, max=1000), default=1, show_default=True,
               help="Star: moduli per ray and round (more parallel work, more simulations).")
 @count_undecided_option
-@click.option("--float32", is_flag=True, help="Store trajectory samples as float32.")
+@click.option("--resume", is_flag=True,
+              help="Continue the stopped scan in RUN.h5 (the same command, stopped by Ctrl-C, "
+                   "SIGTERM, kill or a full disk): stored verdicts are replayed, only what was "
+                   "not decided is simulated.")
 @t_end_option
 @backend_option
 @quiet_option
@@ -113,7 +116,7 @@ def _a_failure_reason(output: str, families: list[str]) -> str:
 @verbose_option
 @handle_errors
 def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
-         float32, t_end, backend, quiet, as_json):
+         resume, t_end, backend, quiet, as_json):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
     from roa_cli.study.load import check_t_end, load_study, require_delays
@@ -122,14 +125,14 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
     require_delays(st)
     check_t_end(st, t_end)
     axes = parse_grid(grid)
-    set_kept(f"{output} keeps every finished round")
+    set_kept(f"{output} keeps every decided trajectory (continue with --resume)")
     overrides = {"t_end": t_end} if t_end else None
     bar = RoundProgress("scan", disable=True if quiet else None)
     try:
         res = run_scan(st, output, families=families, rays=rays, scheme=scheme, refine=refine,
-                       lookahead=lookahead, count_undecided=count_undecided, float32=float32,
+                       lookahead=lookahead, count_undecided=count_undecided,
                        backend=backend, solver_overrides=overrides, progress=bar,
-                       grid=axes)
+                       grid=axes, resume=resume)
     finally:
         bar.close()
     check_failures(res, output)
@@ -137,15 +140,29 @@ def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_u
     if as_json:
         emit_json(out)
         return
+    if res.unstable:
+        click.echo(f"x_e is UNSTABLE: rightmost characteristic root "
+                   f"{res.x_e.stability.root_text()}, so R_X = 0 (no bound below is one)")
     click.echo(f"{st.name}: {res.scheme} scan, {res.trajectories} trajectories in "
                f"{res.rounds} rounds, {res.wall:.1f} s -> {output}")
-    click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}")
+    if res.x_e is not None and not res.x_e.is_zero:
+        click.echo(f"x_e: {res.x_e.text()} (families and norms are deviations from it)")
+    click.echo(f"{'family':<20} {'R_hat':>10} {'argmin p':>24} {'simulated':>10}  verdicts")
     for b in res.bounds:
         p = "" if b.p is None else "(" + ", ".join(_num(v) for v in b.p) + ")"
-        click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}")
+        verdicts = ", ".join(f"{v} {n}" for v, n in sorted(b.counts.items()))
+        click.echo(f"{b.family:<20} {_fmt(b.R_hat):>10} {p:>24} {b.simulated:>10}  {verdicts}")
+    for b in res.bounds:
+        if b.caveat():
+            click.echo(f"note: {b.caveat()}")
     best = res.best
-    click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"
-               + ("" if best is None else f"  (family {best.family})"))
+    if res.unstable:
+        click.echo("R_hat(Phi) = 0  (x_e unstable; the smallest simulated bound was "
+                   f"{_fmt(None if best is None else best.R_hat)})")
+    else:
+        click.echo(f"R_hat(Phi) = {_fmt(None if best is None else best.R_hat)}"
+                   + ("" if best is None else f"  (family {best.family})"))
+
     for name, r in res.refine.items():
         if r["lowered_by"] is not None:
             click.echo(f"refinement lowered {name} by {r['lowered_by']:.4f} "

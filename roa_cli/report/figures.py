@@ -353,7 +353,6 @@ def fig_limit_cycles(orbits: Sequence[OrbitProfile], path: str, *, parameter: st
     if target is not None:
         gs = fig.add_gridspec(2, 1, height_ratios=(1, 2.2))
         ax0 = fig.add_subplot(gs[0])
-        ax = fig.add_subplot(gs[1], projection="3d")
         tau = tau_target if tau_target is not None else target.value
         t = np.linspace(-tau, 2 * target.period, 1600)
         x = periodic_solution(target, t)
@@ -370,9 +369,18 @@ def fig_limit_cycles(orbits: Sequence[OrbitProfile], path: str, *, parameter: st
                       + ("" if target.min_norm is None else
                          f", min norm {target.min_norm:.4g}"), fontsize=9)
         ax0.legend(fontsize=8, loc="upper right")
-    else:
-        ax = fig.add_subplot(projection="3d")
     shown = [o for o in orbits if o.stable_equilibrium is not False]
+    if not shown:        # no empty 3-D box: say why there is nothing to draw
+        ax = fig.add_subplot(gs[1]) if target is not None else fig.add_subplot()
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, f"no periodic orbit where the equilibrium is attractive\n"
+                f"({len(orbits)} orbit(s) stored, all where it is unstable)",
+                ha="center", va="center", fontsize=10, transform=ax.transAxes)
+        return _save(fig, path)
+    if target is None:
+        ax = fig.add_subplot(projection="3d")
+    else:
+        ax = fig.add_subplot(gs[1], projection="3d")
     for o in shown:
         ss = np.concatenate((o.s, o.s[:1] + 1.0))
         xx = np.concatenate((o.x, o.x[:1]))
@@ -453,8 +461,9 @@ def fig_limit_cycles_norms(curves: Sequence[NormCurve], path: str, *, parameter:
     if unstable:
         ax.plot([], [], lw=6, color="0.88", label="equilibrium unstable (no bound)")
     ax.set_xlabel(f"${_sym(parameter)}$")
-    ax.set_ylabel(f"upper bound on $R_{{{X}}}$")
+    lower = any("(roa lower)" in c.label for c in curves)
+    ax.set_ylabel(f"{'bounds' if lower else 'upper bound'} on $R_{{{X}}}$")
     ax.set_ylim(bottom=0.0)
-    fig.legend(fontsize=8, loc="outside lower center", ncols=3)
+    fig.legend(fontsize=8, loc="outside lower center", ncols=2)   # 3 long labels overflow
     ax.grid(True, lw=0.3, alpha=0.5)
     return _save(fig, path)

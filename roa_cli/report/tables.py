@@ -47,9 +47,20 @@ def bound_table(table, title: str = "") -> str:
     best = table.best()
     if best is None:
         lines.append("R_hat = none (no verified bound in the file)")
+    elif best.source == "stability":
+        lines.append(f"R_X = 0: x_e is not exponentially stable at the study's parameters "
+                     f"({best.status.split(': ', 1)[1].split(',')[0]}); no other bound is "
+                     f"the answer")
     else:
         lines.append(f"R_hat = {best.value:.6g}: the smallest verified bound, from {best.source} "
                      f"({best.name}{', ' + _attained(best) if _attained(best) else ''})")
+    low = table.lower
+    if low is not None:
+        kind = "certified" if low.certified else "floating point"
+        hi = "inf" if best is None else f"{best.value:.6g}"
+        ratio = "" if best is None else f", R_check / R_hat = {low.R_check / best.value:.3g}"
+        lines.append(f"R_X in [R_check, R_hat] = [{low.R_check:.6g}, {hi}] (R_check from roa "
+                     f"lower, {kind}{ratio})")
     for src, why in table.absent.items():
         lines.append(f"  absent: {src}: {why}")
     return "\n".join(lines)
@@ -68,6 +79,9 @@ def sweep_table(sw, lc: Optional[dict] = None) -> str:
                                                          for c, w in zip(cols, widths))
     if lc is not None:
         head += f" {'R_hat_LC':>10}"
+    lower = any(p.R_check is not None or p.lower_note for p in sw.points)
+    if lower:
+        head += f" {'R_check':>10}"
     lines = [head]
     for pt in sw.points:
         row = f"{pt.value:>8.4g} {pt.status:<15}"
@@ -78,9 +92,14 @@ def sweep_table(sw, lc: Optional[dict] = None) -> str:
             row += f" {fmt(v) + mark:>{w}}"
         if lc is not None:
             row += f" {fmt(lc.get(pt.value)):>10}"
+        if lower:
+            row += f" {fmt(pt.R_check):>10}"
         lines.append(row)
     if sw.secondary and any(f.verified is False for p in sw.points for f in p.families.values()):
         lines.append("* not verified: the re-simulation converged; not a bound")
+    for p in sw.points:
+        if p.lower_note and p.status != "unstable":
+            lines.append(f"no R_check at {sw.parameter} = {p.value:g}: {p.lower_note}")
     unstable = [p.value for p in sw.points if p.status == "unstable"]
     if unstable:
         lines.append(f"unstable equilibrium (no bound) at {sw.parameter} = "

@@ -5,24 +5,71 @@ Root attributes (docs/hdf5-layout.md): ``schema`` (this module's SCHEMA_VERSION)
 ``study_name``, ``study_hash``. The study is kept verbatim (``/study/source``) and resolved with
 defaults filled (``/study/resolved``, JSON). Commands add their own groups (``/scan``,
 ``/secondary``, ``/bifurcation``, ...). ``-o`` onto a file of another study is refused.
+
+Durability (docs/hdf5-layout.md, Durability): a writer holds an exclusive ``flock`` on the
+file (a second writer is refused with the first one's ``writer`` attribute: pid, host,
+command, start), HDF5's own locking is off, and the metadata cache never evicts, so the file
+on disk changes its structure only in ``flush()``: between two flushes it is the file of the
+last flush plus data that nothing points to yet. Readers open without a lock and see the last
+flush.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
+import fcntl
 import json
 import os
+import resource
+import socket
+import sys
 from typing import Iterator
 
 import h5py
 import numpy as np
 
 from roa_cli import __version__
-from roa_cli.errors import StoreError, StoreMismatchError
+from roa_cli.errors import StoreBusyError, StoreError, StoreMismatchError, StoreWriteError
 from roa_cli.store import writer
 
-SCHEMA_VERSION = "roa-run/1"
+SCHEMA_VERSION = "roa-run/2"
+
+#: files left open after a failed write (see open_run); the CLI exits without closing them
+_ABANDONED: list = []
+#: file name -> the descriptor holding its lock (open_run), used by :func:`reserve`
+_FDS: dict[str, int] = {}
+#: room reserved before a flush for the metadata it writes (bytes)
+FLUSH_RESERVE = 256 * 1024
+
+
+def reserve(f: h5py.File, nbytes: int) -> None:
+    """Make sure the file can grow by ``nbytes`` before HDF5 writes them: the file size limit
+    (``ulimit -f``) and the free space of its file system. A full disk or the limit then
+    fails here, with the file of the last flush intact, and never halfway through a flush
+    (which would leave a superblock that points past the end of the file)."""
+    fd = _FDS.get(f.filename)
+    if fd is None:
+        return
+    end = max(os.fstat(fd).st_size, int(f.id.get_filesize())) + int(nbytes)
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    st = os.fstatvfs(fd)
+    free = st.f_bavail * st.f_frsize
+    if soft != resource.RLIM_INFINITY and end > soft:
+        why = f"the file size limit ({soft} bytes, ulimit -f) would be exceeded"
+    elif nbytes > free:
+        why = f"no space left on the device ({free} bytes free, {nbytes} needed)"
+    else:
+        return
+    raise StoreWriteError(f"cannot write {f.filename}: {why}; it keeps what was flushed "
+                          f"before")
+
+
+def flush(f: h5py.File) -> None:
+    """reserve() room for the metadata, then flush the file to disk."""
+    reserve(f, FLUSH_RESERVE)
+    f.flush()
 
 #: string dtype for variable-length UTF-8 text in datasets and attributes
 TEXT = h5py.string_dtype(encoding="utf-8")
@@ -39,32 +86,167 @@ def _study_identity(study) -> tuple[str, str, str]:
     return study_hash(study), resolved, study.source_text or ""
 
 
+#: the study sections each result group is computed from; a group not listed depends on all
+DEPENDS = {
+    "scan": ("system", "norm", "families", "scan", "solver"),
+    "secondary": ("system", "norm", "families", "scan", "solver"),
+    "bifurcation": ("system", "norm", "bifurcation"),
+    "sweep": ("system", "norm", "families", "scan", "solver", "sweep"),
+    "lower": ("system", "norm"),
+}
+
+
+def study_conflicts(f: h5py.File, study, replaces: tuple[str, ...] = ()) -> list[str]:
+    """Why the results in ``f`` do not hold for ``study``: one text per result group that
+    depends on a section that differs (none: they all hold). A group in ``replaces`` (the
+    command rewrites it whole) may have its own section changed (``/bifurcation`` its
+    ``bifurcation``), not the others. A file without per-section hashes compares the whole
+    study."""
+    from roa_cli.study.load import SECTIONS, section_hashes, study_hash
+
+    stored = f.attrs.get("section_hashes")
+    if stored is None:
+        if str(f.attrs.get("study_hash", "")) == study_hash(study):
+            return []
+        return ["its study hash differs from this study's (the file records no per-section "
+                "identity: it was written by an older roa, whose hash may differ for the same "
+                "study)"]
+    old = json.loads(str(stored))
+    new = section_hashes(study)
+    changed = [s for s in SECTIONS if old.get(s) != new.get(s)]
+    out = []
+    for group in f:
+        if group == "study" or not changed:
+            continue
+        hit = [s for s in DEPENDS.get(group, SECTIONS) if s in changed
+               and not (group in replaces and s == group)]
+        if hit:
+            out.append(f"/{group} was computed from the study's {', '.join(hit)} "
+                       f"section{'s' if len(hit) > 1 else ''}, which changed")
+    return out
+
+
+def _store_study(f: h5py.File, study) -> None:
+    """The study (verbatim and resolved) and its identity, replacing an earlier one."""
+    from roa_cli.study.load import section_hashes
+
+    digest, resolved, source = _study_identity(study)
+    f.attrs["study_name"] = study.name
+    f.attrs["study_hash"] = digest
+    f.attrs["section_hashes"] = json.dumps(section_hashes(study), sort_keys=True)
+    g = f.require_group("study")
+    for name, data in (("source", source), ("resolved", resolved)):
+        if name in g:
+            del g[name]
+        g.create_dataset(name, data=data, dtype=TEXT)
+    g.attrs["source_path"] = str(study.source_path or "")
+
+
+def _fapl(write: bool) -> h5py.h5p.PropFAID:
+    """File access: no HDF5 file locking (roa's own flock decides, see :func:`_lock`) and,
+    for a writer, a metadata cache that only writes at a flush (no evictions)."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fclose_degree(h5py.h5f.CLOSE_STRONG)
+    fapl.set_file_locking(False, True)
+    if write:
+        cfg = fapl.get_mdc_config()
+        cfg.evictions_enabled = False
+        cfg.incr_mode = cfg.flash_incr_mode = cfg.decr_mode = 0    # required without evictions
+        fapl.set_mdc_config(cfg)
+    return fapl
+
+
+def _h5open(path: str, write: bool, create: bool) -> h5py.File:
+    fapl = _fapl(write)
+    name = path.encode()
+    if create:
+        fid = h5py.h5f.create(name, h5py.h5f.ACC_TRUNC, fapl=fapl)
+    else:
+        fid = h5py.h5f.open(name, h5py.h5f.ACC_RDWR if write else h5py.h5f.ACC_RDONLY,
+                            fapl=fapl)
+    return h5py.File(fid)
+
+
+def _writer_of(path: str) -> str:
+    """Who writes ``path`` according to its ``writer`` attribute ('' if unknown)."""
+    try:
+        with _h5open(path, write=False, create=False) as f:
+            w = f.attrs.get("writer")
+    except Exception:       # a file in its very first moments, or not HDF5 at all
+        return ""
+    if not w:
+        return ""
+    try:
+        d = json.loads(str(w))
+    except ValueError:
+        return str(w)
+    return (f"pid {d.get('pid')} on {d.get('host')}, '{d.get('command')}', "
+            f"since {d.get('started')}")
+
+
+def _lock(path: str) -> int:
+    """An exclusive flock on ``path`` (created empty if missing); returns its descriptor."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise StoreError(f"cannot open run file {path}: {exc.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise StoreError(f"cannot lock run file {path}: {exc.strerror}") from None
+        who = _writer_of(path) or "another process, not yet identified"
+        raise StoreBusyError(f"{path} is being written by another roa run ({who}); wait "
+                             f"for it to finish or write to another -o file",
+                             file=path) from None
+    return fd
+
+
+def _writer_record() -> str:
+    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                       "command": " ".join(["roa"] + sys.argv[1:]), "started": _now()})
+
+
 @contextlib.contextmanager
-def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.File]:
+def open_run(path: str | os.PathLike, study, mode: str = "a",
+             replaces: tuple[str, ...] = ()) -> Iterator[h5py.File]:
     """Open (or create) the run file of ``study`` for writing.
 
-    A new file gets the root attributes and the stored study; an existing one must hold the
-    same study (same hash of the resolved study), else :class:`StoreMismatchError`.
+    A new file gets the root attributes and the stored study. An existing one must hold
+    results that the study's sections leave valid (:func:`study_conflicts`: a group computed
+    from a section that changed), else :class:`StoreMismatchError` naming the section; the
+    file then records this study (a section added or changed that no stored result depends
+    on, e.g. a new ``bifurcation`` section next to ``/scan``). ``replaces``: the groups
+    the caller rewrites whole (``roa bifurcate``'s /bifurcation), whatever they held. The
+    file is locked for the duration (:func:`_lock`); signals wait for the writer's
+    checkpoints (roa_cli.stop.deferred).
     """
+    from roa_cli import stop
+
     path = os.fspath(path)
-    digest, resolved, source = _study_identity(study)
-    exists = os.path.exists(path)
+    fd = _lock(path)
+    f = None
     try:
-        f = h5py.File(path, mode)
-    except OSError as exc:
-        raise StoreError(f"cannot open run file {path}: {exc}") from None
-    try:
-        if exists and "schema" not in f.attrs and len(f.keys()) + len(f.attrs) > 0:
+        fresh = os.fstat(fd).st_size == 0 or mode == "w"
+        if not fresh:
+            _readable(path)
+        try:
+            f = _h5open(path, write=True, create=fresh)
+        except OSError as exc:
+            raise StoreError(f"cannot open run file {path}: {exc}") from None
+        if not fresh and "schema" not in f.attrs:
             raise StoreMismatchError(f"{path} is an HDF5 file but not a roa run file (no "
                                      f"'schema' attribute); refusing to modify it", file=path)
-        if exists and "schema" in f.attrs:
+        if not fresh:
             check_schema(f, path)
-            stored = str(f.attrs.get("study_hash", ""))
-            if stored != digest:
+            conflicts = study_conflicts(f, study, replaces)
+            if conflicts:
                 raise StoreMismatchError(
-                    f"{path} holds results of another study ({f.attrs.get('study_name', '?')!s}, "
-                    f"hash {stored[:12]}); this study's hash is {digest[:12]}. Use another -o file.",
-                    file=path)
+                    f"{path} holds results of another study "
+                    f"({f.attrs.get('study_name', '?')!s}): {'; '.join(conflicts)}. Use "
+                    f"another -o file.", file=path)
+            _store_study(f, study)
         else:
             f.attrs["schema"] = SCHEMA_VERSION
             f.attrs["roa_version"] = __version__
@@ -72,33 +254,76 @@ def open_run(path: str | os.PathLike, study, mode: str = "a") -> Iterator[h5py.F
             f.attrs["hdf5_version"] = h5py.version.hdf5_version
             f.attrs["numpy_version"] = np.__version__
             f.attrs["created"] = _now()
-            f.attrs["study_name"] = study.name
-            f.attrs["study_hash"] = digest
-            g = f.require_group("study")
-            g.create_dataset("source", data=source, dtype=TEXT)
-            g.create_dataset("resolved", data=resolved, dtype=TEXT)
-            g.attrs["source_path"] = str(study.source_path or "")
+            _store_study(f, study)
+        _FDS[f.filename] = fd
         f.attrs["modified"] = _now()
-        yield f
+        f.attrs["writer"] = _writer_record()
+        flush(f)
+        with stop.deferred():
+            try:
+                yield f
+            except OSError as exc:          # h5py's error of a failed write
+                raise StoreWriteError(f"cannot write {path}: {exc}; it keeps what was "
+                                      f"flushed before") from None
+    except StoreWriteError:
+        # HDF5 cannot close a file whose writes fail (its close flushes, and may crash):
+        # leave it open, as a kill would; the file on disk is that of the last flush
+        _ABANDONED.append(f)
+        f = None
+        raise
     finally:
         try:
-            writer.drain()      # no background sample write outlives its file
+            if f is not None:
+                writer.drain()      # no background sample write outlives its file
         finally:
-            f.close()
+            try:
+                if f is not None:
+                    try:
+                        if f.id.valid:
+                            f.attrs["writer"] = ""   # closed (check reports a stale one)
+                        f.close()
+                    except Exception as exc:    # a full disk: the last flush stays valid
+                        raise StoreWriteError(f"cannot finish writing {path}: {exc}; it "
+                                              f"keeps what was flushed before") from None
+            finally:
+                _FDS.pop(path, None)
+                os.close(fd)
+
+
+def _readable(path: str) -> None:
+    """A clear StoreError for a file that HDF5 cannot open (truncated, not HDF5)."""
+    if os.path.isdir(path):
+        raise StoreError(f"{path} is a directory, not a run file")
+    if os.path.getsize(path) == 0:
+        raise StoreError(f"{path} is empty (a writer was stopped before it wrote anything)")
+    try:
+        ok = h5py.is_hdf5(path)
+    except OSError:
+        ok = False
+    if not ok:
+        raise StoreError(f"{path} is not a readable HDF5 file (damaged or truncated, or not "
+                         f"written by roa); `roa check {path}` says more")
 
 
 @contextlib.contextmanager
-def read_run(path: str | os.PathLike) -> Iterator[h5py.File]:
-    """Open a run file read-only, checking that it is one."""
+def read_run(path: str | os.PathLike, not_roa=StoreError) -> Iterator[h5py.File]:
+    """Open a run file read-only, checking that it is one (no lock: a file being written is
+    read as of its last flush). ``not_roa``: the error class for an HDF5 file that is not a
+    roa run file or has another schema."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise StoreError(f"no such run file: {path}")
+    _readable(path)
     try:
-        f = h5py.File(path, "r")
+        f = _h5open(path, write=False, create=False)
     except OSError as exc:
-        raise StoreError(f"{path} is not a readable HDF5 file: {exc}") from None
+        raise StoreError(f"{path} is not a readable HDF5 file (damaged or truncated?): "
+                         f"{exc}") from None
     try:
-        check_schema(f, path)
+        try:
+            check_schema(f, path)
+        except StoreError as exc:
+            raise (exc if not_roa is StoreError else not_roa(str(exc), file=path)) from None
         yield f
     finally:
         f.close()
@@ -109,7 +334,10 @@ def check_schema(f: h5py.File, path: str) -> None:
     if schema is None:
         raise StoreError(f"{path} is not a roa run file (no 'schema' attribute)")
     if str(schema) != SCHEMA_VERSION:
-        raise StoreError(f"{path} has schema {schema!s}; this roa reads {SCHEMA_VERSION}")
+        raise StoreError(f"{path} has schema {schema!s}; this roa reads {SCHEMA_VERSION} "
+                         f"(roa-run/1 stored raw float samples): re-run the commands into a "
+                         f"new file, or read it with the roa version that wrote it "
+                         f"({f.attrs.get('roa_version', '?')!s})")
 
 
 def stored_study(f: h5py.File):

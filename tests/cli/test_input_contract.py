@@ -77,13 +77,28 @@ def test_large_numbers_print_short():
     assert _num(0.5625) == "0.5625" and _num(1e308) == "1e+308" and _num(-2.5e7) == "-2.5e+07"
 
 
-def test_scan_where_every_trajectory_fails_exits_1_and_says_why(roa, tmp_path):
-    path = write(tmp_path, BASE.replace("-a*x + 0.5*x(t - tau) - x**3",
-                                        "log(x - 10) + 0.5*x(t - tau)"))
-    result = roa("scan", path, "-o", tmp_path / "r.h5", "--quiet", "--backend", "numpy",
-                 "--t-end", "1")
-    line = one_line(result, 1, "every trajectory failed", "no bound can be given")
-    assert "of the" in line and "(" in line      # the count and the integrator's reason
+def test_a_scan_whose_every_trajectory_failed_exits_1(tmp_path, caplog):
+    # 'failed' (step-size underflow with finite stages, the step limit): no result, exit 1;
+    # more than half failed: a warning. (A rhs that is NaN, such as log of a negative state,
+    # now gives 'diverged' or, with system.domain, 'escaped': issue 18.)
+    from types import SimpleNamespace
+
+    from roa_cli.cli.scan import check_failures
+    from roa_cli.errors import IntegrationError
+
+    def result(*counts):
+        return SimpleNamespace(bounds=[SimpleNamespace(family=f"f{i}", simulated=sum(c.values()),
+                                                       counts=c) for i, c in enumerate(counts)])
+
+    missing = str(tmp_path / "none.h5")          # no stored reason to quote
+    with pytest.raises(IntegrationError, match="every trajectory failed: 12 of the 12") as info:
+        check_failures(result({"failed": 8}, {"failed": 4}), missing)
+    assert info.value.exit_code == 1
+    check_failures(result({"failed": 2, "converged": 10}), missing)      # quietly fine
+    with caplog.at_level("WARNING"):
+        check_failures(result({"failed": 7, "diverged": 1}, {"converged": 2}), missing)
+    assert "7 of the 10 trajectories failed" in caplog.text
+    check_failures(result({}), missing)
 
 
 @pytest.mark.reproduce
