@@ -15,12 +15,15 @@ parameters change (sweep, bifurcation).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, replace
 from typing import Mapping, Optional
 
 import numpy as np
 
 from roa_cli.errors import StudyError
+
+log = logging.getLogger(__name__)
 
 #: exact values are accepted as given when ||f(x)|| <= GIVEN_RES (1 + max|x|), and refined by
 #: Newton when that moves them by at most GIVEN_MOVE (1 + max|x|) (rounding in the study text)
@@ -94,12 +97,18 @@ class LocalStability:
                 "rightmost": None if lam is None else [lam.real, lam.imag]}
 
 
-def local_stability(system, x: np.ndarray) -> LocalStability:
-    """The stability of the equilibrium x (n,) of the (unshifted) ``system``."""
+def local_stability(system, x: np.ndarray) -> Optional[LocalStability]:
+    """The stability of the equilibrium x (n,) of the (unshifted) ``system``; None (logged)
+    where the linearisation is not finite there (the rhs is not differentiable at x)."""
     from roa_cli.bifurcation.equilibria import linearise
-    from roa_cli.bifurcation.roots import rightmost_roots
+    from roa_cli.bifurcation.roots import RootError, rightmost_roots
 
-    roots = rightmost_roots(linearise(system, x), 2)
+    try:
+        roots = rightmost_roots(linearise(system, x), 2)
+    except RootError as exc:
+        log.warning("the stability of x_e is unknown: %s (the rhs is not differentiable "
+                    "there)", exc)
+        return None
     lam = complex(roots.roots[0]) if roots.roots.size else None
     return LocalStability(int(roots.unstable_count()), lam)
 

@@ -152,6 +152,8 @@ def stability_at(study, parameter: str, value: float) -> Stability:
     moved = point.how == "guess" and study.system.equilibrium is not None \
         and not study.system.equilibrium_guess
     ls = local_stability(system, xe)
+    if ls is None:               # not differentiable at x_e: nothing is known of its stability
+        return Stability(float(value), xe, 0, None, moved)
     return Stability(float(value), xe, ls.unstable, ls.rightmost, moved)
 
 

@@ -116,6 +116,9 @@ def render(info: dict) -> str:
     lines.append(f"equilibrium x_e: {xe}  ({_HOW[src['how']]}; residual "
                  f"||f(x_e)|| = {src['residual']:.3g})")
     stab = src["stability"]
+    if stab is None and info["delays"]:
+        lines.append("  stability unknown: the linearisation at x_e is not finite (the rhs is "
+                     "not differentiable there)")
     if stab is not None:
         lam = stab["rightmost"]
         root = "none found" if lam is None else \

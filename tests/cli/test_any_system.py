@@ -424,3 +424,24 @@ def test_sweep_lower_gives_r_check_below_the_upper_bound(roa, tmp_path):
     rep = roa("report", tmp_path / "s.h5", "--json")       # read back from /sweep
     assert rep.json["sweep"]["values"][0]["R_check"] == stable["R_check"]
     assert "R_check" in roa("report", tmp_path / "s.h5").stdout
+
+
+def test_a_rhs_not_differentiable_at_x_e_leaves_its_stability_unknown(roa, tmp_path):
+    study = _write(tmp_path, "s.yaml", """\
+format: roa/1
+system:
+  states: [x]
+  parameters: {tau: 1}
+  rhs:
+    x: -sqrt(abs(x))*sign(x) - x(t - tau)
+norm: {space: pc}
+families:
+  - {name: c, params: [p], phi: {x: p}}
+scan: {rays: 2, radius: [0, 1], step: 0.25}
+solver: {t_end: 20}
+""")
+    val = roa("validate", study)
+    assert val.exit_code == 0 and "stability unknown" in val.stdout
+    out = roa("scan", study, "-o", tmp_path / "s.h5", "--quiet", "--json")
+    assert out.exit_code == 0, out.stderr
+    assert out.json["x_e"]["stability"] is None
