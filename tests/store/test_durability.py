@@ -187,8 +187,8 @@ def test_resume_after_a_stop_ends_with_the_rows_of_an_unstopped_run(tmp_path, re
     time.sleep(rng.uniform(0.0, 0.2) * wall)
     p.send_signal(signal.SIGKILL if how == "kill" else signal.SIGTERM)
     p.communicate()
-    if not path.exists() or path.stat().st_size == 0:
-        pytest.skip("stopped before the file was written")
+    # the stop comes after the first round was flushed: the file is there
+    assert path.exists() and path.stat().st_size > 0
     if p.returncode == 0:                   # finished before the signal: nothing to resume
         q = _start(path, "--resume")
         _, err = q.communicate(timeout=600)
