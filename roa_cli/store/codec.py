@@ -15,10 +15,9 @@ values. A piece with a non-finite value or |v / q| >= 2^50 is stored raw
 residuals take a few bits each and gzip packs them: they are stored as uint8 (if all fit) or
 uint16, and the few that do not fit (a kink of r(t), the last steps before a divergence) as
 the type's largest value, an escape, with the true value in the piece's exceptions (uint64,
-in order: :func:`split`, :func:`join`). At atol = 1e-8 and order 5 the residuals are
-largely the rounding noise (the 5th difference of a uniform rounding error has a standard
-deviation of 4.6 quanta): the quantum 2 atol instead of atol shrinks the swing star scan by
-only 0.1 %, its grid scan's long limit-cycle trajectories by 20 %.
+in order: :func:`split`, :func:`join`). At order 5 the residuals are largely the rounding
+noise (the 5th difference of a uniform rounding error has a standard deviation of 4.6
+quanta), which sets the size (docs/hdf5-layout.md, File size).
 """
 
 from __future__ import annotations
