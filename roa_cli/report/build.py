@@ -5,6 +5,8 @@ skipped with a note saying which command writes it; nothing is made up.
 
 from __future__ import annotations
 
+import functools
+
 import logging
 import os
 from dataclasses import dataclass
@@ -67,7 +69,7 @@ class RunData:
     def space(self) -> str:
         return self.study.norm.space
 
-    @property
+    @functools.cached_property
     def deviation_states(self) -> tuple[str, ...]:
         """State labels of stored trajectories: ``(x - x_e)`` where x_e is not 0 (they are
         deviations from x_e, docs/study-format.md "Coordinates")."""
