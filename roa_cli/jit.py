@@ -33,17 +33,18 @@ VECTOR_BITS = 512
 _PIPELINE: list = []
 
 
-def jitted(fn):
+def jitted(fn, nogil: bool = False):
     """``fn`` compiled by numba (nopython, cached on disk, numpy's error model), or None where
-    numba is not installed."""
-    key = (fn.__module__, fn.__qualname__)
+    numba is not installed. ``nogil``: it runs without the GIL (the run file's writer thread
+    encodes while the command's thread integrates)."""
+    key = (fn.__module__, fn.__qualname__, nogil)
     if key not in _JITTED:
         try:
             import numba
         except ImportError:   # pragma: no cover - numba missing
             _JITTED[key] = None
         else:
-            _JITTED[key] = numba.njit(cache=True, error_model="numpy")(fn)
+            _JITTED[key] = numba.njit(cache=True, nogil=nogil, error_model="numpy")(fn)
     return _JITTED[key]
 
 

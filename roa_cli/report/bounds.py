@@ -186,11 +186,15 @@ def _equilibrium_rows(eq: read.Equilibria) -> list[Bound]:
 def _stability_rows(study) -> list[Bound]:
     """R_X = 0 where x_e is not exponentially stable at the study's parameters (its
     linearisation has a root with Re > 0): that row is the answer, whatever else was found."""
-    from roa_cli.equilibrium import deviation_system
+    from roa_cli.equilibrium import local_stability, resolve
+    from roa_cli.system import compile_system
 
-    system, x_e = deviation_system(study)
-    stab = x_e.stability
-    if not system.K or stab is None or stab.stable:
+    system = compile_system(study.system)
+    if not system.K:
+        return []
+    x_e = resolve(study.system, system)
+    stab = local_stability(system, x_e.x)
+    if stab is None or stab.stable:
         return []
     return [Bound("stability", "x_e unstable", 0.0, True,
                   f"linearisation: rightmost characteristic root {stab.root_text()}, "

@@ -26,20 +26,14 @@ import math
 
 import numpy as np
 
-_NOGIL: dict = {}
+from roa_cli.jit import jitted as _jitted
 
 
 def jitted(fn):
-    """``fn`` compiled by numba without the GIL (the writer thread encodes while the command's
-    thread integrates), cached on disk; None without numba (the numpy forms, same integers)."""
-    if fn.__name__ not in _NOGIL:
-        try:
-            import numba
-        except ImportError:   # pragma: no cover - numba missing
-            _NOGIL[fn.__name__] = None
-        else:
-            _NOGIL[fn.__name__] = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
-    return _NOGIL[fn.__name__]
+    """``fn`` compiled without the GIL (roa_cli.jit.jitted), None without numba (the numpy
+    forms, the same integers)."""
+    return _jitted(fn, nogil=True)
+
 
 MAX_ORDER = 5
 R_QUANTUM = 2.0 ** -12          # of log r (TrajectorySet)
