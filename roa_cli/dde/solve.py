@@ -32,7 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
-from roa_cli.dde import reasons as why_text
+from roa_cli.dde import reasons as why_text, settled
 from roa_cli.dde.controller import Controller, propagated_breakpoints
 from roa_cli.dde.history import StepHistory, delayed_values
 from roa_cli.dde.initial import HistoryTable
@@ -399,6 +399,8 @@ def integrate(system, table: HistoryTable, options: SolveOptions, norm,
     collector = None
     if sink is None:
         collector = sink = Collector(n, dt)
+    sink = settled.watch(sink, system, norm, k_end=k_end, dt=dt, delta=options.converged_below,
+                         shift=_shift(system))
     window = norm_window(norm, table, dt)
     rhs = system.rhs
     advance = select_advance(backend, system, table, tab, bps)
