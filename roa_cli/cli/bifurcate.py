@@ -114,6 +114,35 @@ def _emergence_text(em: dict) -> str:
             f"multipliers, {em['expected']} expected for a {em['criticality']} branch)")
 
 
+#: more special points than this at one parameter value (6 digits) print as one summary line
+SPECIALS_CLUSTER = 3
+
+
+def _specials_text(specials, p: str) -> list[str]:
+    """One line per special point of a branch; a cluster of more than SPECIALS_CLUSTER at the
+    same parameter value (to 6 digits: a branch whose period grows while the parameter stands
+    still, as near a homoclinic orbit) as one line with the counts per kind and the periods."""
+    groups: dict[str, list] = {}
+    for sp in specials:
+        groups.setdefault(f"{sp.parameter:.6g}", []).append(sp)
+    lines = []
+    for value, group in groups.items():
+        if len(group) <= SPECIALS_CLUSTER:
+            lines += [f"    {sp.kind.replace('_', ' ')} near {p} = {value} (T = {sp.period:.6g})"
+                      for sp in group]
+            continue
+        kinds: dict[str, int] = {}
+        for sp in group:
+            kinds[sp.kind.replace("_", " ")] = kinds.get(sp.kind.replace("_", " "), 0) + 1
+        periods = [sp.period for sp in group]
+        counts = ", ".join(f"{k} {c}" for k, c in kinds.items())
+        lines.append(f"    {len(group)} multiplier crossings near {p} = {value} ({counts}) at "
+                     f"periods T = {min(periods):.6g} to {max(periods):.6g}: the parameter "
+                     f"stands still while the period changes, so they are not resolved one "
+                     f"by one (all listed in --json)")
+    return lines
+
+
 def render_orbits(result: BifurcationResult) -> list[str]:
     """The periodic-orbit part of the report (part 2)."""
     orb = result.orbits
@@ -125,9 +154,7 @@ def render_orbits(result: BifurcationResult) -> list[str]:
                      f"{br.criticality}, {len(br.points) - 1} orbits; {br.end}")
         if em:
             lines.append(f"    {_emergence_text(em)}")
-        for sp in br.specials:
-            lines.append(f"    {sp.kind.replace('_', ' ')} near {p} = {sp.parameter:.6g} "
-                         f"(T = {sp.period:.6g})")
+        lines += _specials_text(br.specials, p)
         for f in br.failures:
             lines.append(f"    failure: {f.describe(p)}")
     if orb.at_target:

@@ -117,3 +117,20 @@ def test_orbit_branch_checks_and_failures_are_in_the_text():
     assert "not applicable at a multiple Hopf point" in text
     assert "failure: Newton failed after orbit 2 (tau = 1.7" in text
     assert "failure: a failure elsewhere" in text
+
+
+def test_a_cluster_of_special_points_prints_as_one_line():
+    from types import SimpleNamespace as NS
+
+    from roa_cli.cli.bifurcate import _specials_text
+
+    near = [NS(kind=k, parameter=1.5903463 + 1e-9 * i, period=20.0 + i)
+            for i, k in enumerate(["torus", "period_doubling", "torus", "branch_point"])]
+    apart = [NS(kind="fold", parameter=0.7, period=3.0), NS(kind="torus", parameter=0.9,
+                                                            period=4.0)]
+    lines = _specials_text(apart + near, "delta")
+    assert lines[:2] == ["    fold near delta = 0.7 (T = 3)", "    torus near delta = 0.9 (T = 4)"]
+    assert len(lines) == 3
+    assert lines[2].startswith("    4 multiplier crossings near delta = 1.59035 (torus 2, "
+                               "period doubling 1, branch point 1) at periods T = 20 to 23")
+    assert _specials_text(near[:3], "delta")[0] == "    torus near delta = 1.59035 (T = 20)"
