@@ -7,7 +7,7 @@
     python bench/micro.py rhs-tile        # the swing rhs on 64 lanes through a pointer
     python bench/micro.py first-touch     # page faults of a fresh 64 MB array
     python bench/micro.py h5-gil          # does h5py release the GIL while it writes?
-    python bench/micro.py hypot           # roa_cli.hypot's loop against libm's hypot
+    python bench/micro.py hypot           # roa_cli.expr.hypot's loop against libm's hypot
     python bench/micro.py window-max      # the compiled window max, with and without NaN
     python bench/micro.py scan-helpers    # W2-sized calls of the per-chunk helpers, alone
     python bench/micro.py kernel-calls    # rk4 throughput workload: ns per step, call by call
@@ -84,12 +84,12 @@ def profile_eval() -> None:
 
 
 def sup_push() -> None:
-    from roa_cli import norms
     from roa_cli.dde.initial import constant_table
+    from roa_cli.norms import QuotientNorm
 
     rng = np.random.default_rng(1)
     B, dt, tau = 2000, 0.05, 20.0
-    norm = norms.QuotientNorm(("a", "b"), tau, (1,), (0,), 2.0)
+    norm = QuotientNorm(("a", "b"), tau, (1,), (0,), 2.0)
     state = norm.sliding_state(norm.initial_window(constant_table(rng.normal(size=(B, 2)), tau),
                                                    dt))
     samples = rng.normal(size=(B, 100, 2))
@@ -213,9 +213,9 @@ def h5_gil() -> None:
 
 
 def hypot() -> None:
-    """roa_cli.hypot.hypot_into on 2e6 pairs, the fast loop against libm's hypot for every
+    """roa_cli.expr.hypot.hypot_into on 2e6 pairs, the fast loop against libm's hypot for every
     value (fast=False), and np.hypot: ns per value."""
-    from roa_cli.hypot import fast_hypot_matches_numpy, hypot_into
+    from roa_cli.expr.hypot import fast_hypot_matches_numpy, hypot_into
     from roa_cli.jit import jitted
 
     fn = jitted(hypot_into)
@@ -233,7 +233,7 @@ def window_max() -> None:
     """_TrailingWindow.push (compiled) of 72 rows x 400 values, window 401, one thread's work
     (run with NUMBA_NUM_THREADS=1 for the figure of bench/profile-log.md): NaN-free rows (the
     compare-and-select path) and rows with one NaN in every window (the NaN rules)."""
-    from roa_cli import norms
+    from roa_cli.norms import sliding
 
     rng = np.random.default_rng(0)
     B, m, w = 72, 400, 401
@@ -241,7 +241,7 @@ def window_max() -> None:
         vals = np.abs(rng.normal(size=(B, m)))
         if nan:
             vals[:, 7] = np.nan
-        win = norms._TrailingWindow(B, w, "max")
+        win = sliding._TrailingWindow(B, w, "max")
         win.push(vals)
         seconds = best_of(lambda: win.push(vals), number=50)
         print(f"window max, {label}: {seconds / (B * m) * 1e9:.1f} ns per value")
@@ -252,14 +252,14 @@ def scan_helpers() -> None:
     each alone and warm, best of 200 calls: the r(t) push (bench/scan_shares.py measures them
     inside a run, where caches are cold), the chunk's verdicts, and a bare call of the
     verdicts' compiled loop (14 arguments): numba's dispatch."""
-    from roa_cli import norms
     from roa_cli.dde import solve
+    from roa_cli.norms import QuotientNorm
     from roa_cli.dde.initial import constant_table
     from roa_cli.jit import jitted
 
     rng = np.random.default_rng(1)
     R, m, dt, tau = 27, 400, 0.05, 20.0
-    norm = norms.QuotientNorm(("a", "b"), tau, (1,), (0,), 2.0)
+    norm = QuotientNorm(("a", "b"), tau, (1,), (0,), 2.0)
     state = norm.sliding_state(norm.initial_window(constant_table(rng.normal(size=(R, 2)), tau),
                                                    dt))
     buf = rng.normal(size=(R, 803, 2))

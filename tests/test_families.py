@@ -229,7 +229,7 @@ def test_states_of_and_norms_from_the_history_states_only(P, space):
 
 
 @pytest.mark.parametrize("space", ["quotient", "pc", "m2"])
-def test_norms_of_families_constant_in_theta(P, space):
+def test_norms_of_families_constant_in_theta(monkeypatch, P, space):
     """A family whose history components do not depend on theta takes the shortcut (sup =
     the value at 0) and gets the generic grid-and-refinement result bit for bit; theta or a
     jump anywhere in a history component disables the shortcut."""
@@ -246,7 +246,9 @@ def test_norms_of_families_constant_in_theta(P, space):
     if space == "quotient":      # the shortcut is taken: no grid search
         def no_grid(*a, **k):
             raise AssertionError("grid search for a function constant in theta")
-        norm._sup_of_function = no_grid
+        from roa_cli.norms import functions
+
+        monkeypatch.setattr(functions, "_sup_of_function", no_grid)
         fam.norms(finite, norm)
         with pytest.raises(AssertionError, match="grid search"):
             fam.norms(with_nan, norm)

@@ -1,5 +1,5 @@
-"""roa_cli.hypot: the vectorised hypot of the compiled norm loops against np.hypot (the numbers
-the numpy paths give) and against CPython's math.hypot (an independent implementation)."""
+"""roa_cli.expr.hypot: the vectorised hypot of the compiled norm loops against np.hypot (the
+numbers the numpy paths give) and against CPython's math.hypot (an independent one)."""
 
 import math
 import platform
@@ -7,7 +7,7 @@ import platform
 import numpy as np
 import pytest
 
-from roa_cli import hypot as H
+from roa_cli.expr import hypot as H
 from roa_cli.jit import jitted
 
 numba = pytest.importorskip("numba")

@@ -1,4 +1,4 @@
-"""Tests of roa_cli.norms against exact values and independent brute-force computations."""
+"""Tests of the roa_cli.norms package against exact values and independent brute-force computations."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from scipy import integrate, optimize
 
 from roa_cli.dde.initial import HistoryTable, constant_table
 from roa_cli.errors import StudyError
-from roa_cli.norms import (NORMS, InitialWindow, M2Norm, PCNorm, QuotientNorm, cubic_norm_max,
-                           cubic_norm_sq_integral, hermite_coefficients, make_norm,
-                           window_geometry)
+from roa_cli.norms import NORMS, M2Norm, PCNorm, QuotientNorm, make_norm
+from roa_cli.norms import compiled as norms_compiled
+from roa_cli.norms import cubic, functions, sliding, tables
+from roa_cli.norms.cubic import cubic_norm_max, cubic_norm_sq_integral, hermite_coefficients
+from roa_cli.norms.window import InitialWindow, window_geometry
 from roa_cli.study.schema import NormSpec
 
 TAU = 20.0
@@ -427,7 +429,7 @@ def test_initial_part_exact_on_sin_and_cos(dt):
 def test_cubic_norm_max_constant_shortcut_is_the_general_path():
     """Constant cubics skip the root finding: mixed with others, in one or several
     components, with zeros of either sign, the numbers are the general path's bit for bit."""
-    from roa_cli.norms import _cubic_norm_max_general
+    from roa_cli.norms.cubic import _cubic_norm_max_general
 
     rng = np.random.default_rng(11)
     for c in (1, 2, 3):
@@ -451,11 +453,9 @@ def test_cubic_norm_max_constant_shortcut_is_the_general_path():
 
 @pytest.fixture
 def numpy_only(monkeypatch):
-    """Switch roa_cli.norms' own compiled helpers off (the numpy reference paths)."""
-    from roa_cli import norms
-
+    """Switch the compiled loops of roa_cli.norms off (the numpy reference paths)."""
     def off():
-        monkeypatch.setattr(norms, "COMPILED", False)
+        monkeypatch.setattr(norms_compiled, "COMPILED", False)
     return off
 
 
@@ -501,8 +501,6 @@ def test_compiled_grid_stage_is_the_numpy_one(monkeypatch, numpy_only, space):
     """The sup of functions with peaks between grid points, equal peaks (ties between
     candidates), NaN and inf values on the grid: the compiled grid stage selects what the
     numpy one does, and both meet closed forms."""
-    from roa_cli import norms
-
     rng = np.random.default_rng(9)
     vals = rng.uniform(0, 1, (7, 60))
     vals[1] = 0.5                                    # every point a local maximum (ties)
@@ -515,16 +513,16 @@ def test_compiled_grid_stage_is_the_numpy_one(monkeypatch, numpy_only, space):
     first[[0, 25]] = True
     last[[24, 59]] = True
     coords = np.linspace(-1, 0, 60)
-    fast = norms._grid_candidates(vals, first, last, coords, 4)
+    fast = functions._grid_candidates(vals, first, last, coords, 4)
     numpy_only()
-    ref = norms._grid_candidates(vals, first, last, coords, 4)
+    ref = functions._grid_candidates(vals, first, last, coords, 4)
     np.testing.assert_array_equal(fast[0], ref[0])
     np.testing.assert_array_equal(fast[3], ref[3])
     for a, b in zip(fast[1:3], ref[1:3]):
         np.testing.assert_array_equal(np.where(ref[3], a, 0), np.where(ref[3], b, 0))
     np.testing.assert_array_equal(coords[[4, 16, 32, 49]], np.sort(fast[1][2]))  # ties: first
     # whole norms, compiled and numpy, against the exact sup of |p2 cos(w theta + p1)|
-    monkeypatch.setattr(norms, "COMPILED", True)
+    monkeypatch.setattr(norms_compiled, "COMPILED", True)
     q = make_norm(NormSpec(space, ("x2",)), STATES, TAU)
     P = np.concatenate((rng.normal(size=(20, 2)), [[0.0, 0.0], [0.3, 0.0]]))
     phi = family(P, lambda T: np.cos(3.7 * T + 0.4))
@@ -556,8 +554,6 @@ def test_compiled_initial_window_is_the_numpy_one(numpy_only, hist, dt):
     the numpy path (critical points computed once per segment and reused for the windows'
     partial segments) give the numbers of the reference formula bit for bit, and the exact
     sup of the interpolant over [s_k, 0]."""
-    from roa_cli import norms
-
     rng = np.random.default_rng(21)
     table = _window_tables(rng)
     states = ("x0", "x1", "x2")
@@ -575,11 +571,11 @@ def test_compiled_initial_window_is_the_numpy_one(numpy_only, hist, dt):
     j = np.clip(np.searchsorted(th, s, side="right") - 1, 0, th.size - 2)
     h = th[j + 1] - th[j]
     u = np.clip(np.where(h > 0, (s - th[j]) / np.where(h > 0, h, 1.0), 0.0), 0.0, 1.0)
-    a = q._segments(table)[:, :, j]
+    a = tables.segments(q, table)[:, :, j]
     B, c = table.batch, a.shape[-1]
-    part = norms.cubic_norm_max(a.reshape(4, B * K, c), np.broadcast_to(u, (B, K)).reshape(-1),
+    part = cubic.cubic_norm_max(a.reshape(4, B * K, c), np.broadcast_to(u, (B, K)).reshape(-1),
                                 np.ones(B * K)).reshape(B, K)
-    seg = q._segment_sup(table)
+    seg = tables.segment_sup(q, table)
     suffix = np.concatenate((np.maximum.accumulate(seg[:, ::-1], axis=1)[:, ::-1],
                              np.zeros((B, 1))), axis=1)
     np.testing.assert_array_equal(ref, np.fmax(part, suffix[:, j + 1]))
@@ -602,7 +598,7 @@ def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history, fast_hy
     every outer p): the parallel compiled pass and the numpy path give the same r bit for bit
     (uneven chunks, rows dropped, NaN, inf and huge values), with the vectorised hypot (where
     its check passes here) and with libm's."""
-    from roa_cli import hypot, norms
+    from roa_cli.expr import hypot
 
     if not fast_hypot:
         monkeypatch.setattr(hypot, "_VERDICT", [False])
@@ -610,7 +606,7 @@ def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history, fast_hy
     rng = np.random.default_rng(8)
     B, n, dt, tau = 7, 3, 0.05, 1.03
     point = [i for i in range(n) if i not in history]
-    norm = norms.QuotientNorm(("a", "b", "c"), tau, history, point, outer)
+    norm = QuotientNorm(("a", "b", "c"), tau, history, point, outer)
     table = constant_table(rng.normal(size=(B, n)), tau)
     samples = rng.normal(size=(B, 130, n)) * np.exp(rng.normal(size=(B, 130, 1)))
     samples[1, 7, 0] = np.nan
@@ -628,30 +624,27 @@ def test_compiled_sup_push_is_the_numpy_one(monkeypatch, outer, history, fast_hy
                 outs.append(st.push(samples[rows, a:b]))
         return outs
 
-    assert norms._compiled_sup() is not None
+    assert sliding._compiled_sup() is not None
     fused = run()
-    monkeypatch.setattr(norms, "COMPILED", False)
-    assert norms._compiled_sup() is None and norms._compiled_max() is None
+    monkeypatch.setattr(norms_compiled, "COMPILED", False)
+    assert sliding._compiled_sup() is None and sliding._compiled_max() is None
     ref = run()
     for a, b in zip(fused, ref):
         np.testing.assert_array_equal(a, b)
 
 
 # ----------------------------------------------------------------------------------------------
-# the compiled sliding-window max (norms._trailing_max_loop) against the numpy reference
+# the compiled sliding-window max (sliding.trailing_max_loop) against the numpy reference
 
 
 def _numpy_window(monkeypatch):
-    """Make roa_cli.norms use its numpy _TrailingWindow (the reference semantics)."""
-    from roa_cli import norms
-    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])
+    """Make roa_cli.norms.sliding use its numpy _TrailingWindow (the reference semantics)."""
+    monkeypatch.setattr(sliding, "_COMPILED_MAX", [None])
 
 
 def test_compiled_window_max_is_the_numpy_one(monkeypatch):
     """Random chunk lengths (shorter and longer than the window), NaN and inf values, rows
     dropped between pushes: the compiled push gives the numpy push's numbers bit for bit."""
-    from roa_cli import norms
-
     rng = np.random.default_rng(3)
     B, w = 9, 7
     vals = rng.uniform(0, 2, size=(B, 120))
@@ -662,7 +655,7 @@ def test_compiled_window_max_is_the_numpy_one(monkeypatch):
     drops = {4: np.array([0, 1, 2, 4, 5, 6, 8]), 6: np.array([0, 2, 3, 4, 6])}
 
     def run():
-        win = norms._TrailingWindow(B, w, "max")
+        win = sliding._TrailingWindow(B, w, "max")
         rows = np.arange(B)
         outs = []
         for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
@@ -672,14 +665,14 @@ def test_compiled_window_max_is_the_numpy_one(monkeypatch):
             outs.append(win.push(vals[rows, a:b]))
         return outs
 
-    assert norms._compiled_max() is not None
+    assert sliding._compiled_max() is not None
     fast = run()
     _numpy_window(monkeypatch)
     ref = run()
     for a, b in zip(ref, fast):
         np.testing.assert_array_equal(a, b)
     # and the numpy window is the definition: the max of the last w values
-    full = norms._TrailingWindow(1, w, "max").push(vals[:1])
+    full = sliding._TrailingWindow(1, w, "max").push(vals[:1])
     brute = [np.max(vals[0, max(0, k - w + 1):k + 1]) for k in range(120)]
     np.testing.assert_array_equal(full[0], brute)
 
@@ -690,8 +683,6 @@ def test_compiled_window_max_without_nan_keeps_numpys_ties(monkeypatch):
     own SIMD and scalar loops resolve differently); a NaN that
     arrives in a later chunk (then held in the current block) switches a row to the NaN rules
     with the same results."""
-    from roa_cli import norms
-
     rng = np.random.default_rng(11)
     B, w = 6, 5
     vals = rng.integers(0, 3, size=(B, 90)).astype(float)
@@ -701,7 +692,7 @@ def test_compiled_window_max_without_nan_keeps_numpys_ties(monkeypatch):
     cuts = [0, 2, 3, 9, 17, 30, 34, 35, 61, 90]
 
     def run():
-        win = norms._TrailingWindow(B, w, "max")
+        win = sliding._TrailingWindow(B, w, "max")
         return [win.push(vals[:, a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
 
     fast = run()
@@ -717,8 +708,6 @@ def test_speculative_golden_section_is_one_call_per_iteration(monkeypatch, depth
     bit for bit as the numpy loop with one call per iteration (the definition; _golden_max
     with COMPILED off), for smooth peaks off the grid, flat rows, zero-width and wide
     brackets and the iteration limit."""
-    from roa_cli import norms
-
     def one_call_per_iteration(fun, lo, hi, scale):
         calls = []
 
@@ -727,9 +716,9 @@ def test_speculative_golden_section_is_one_call_per_iteration(monkeypatch, depth
             return fun(th)
 
         with monkeypatch.context() as m:
-            m.setattr(norms, "COMPILED", False)
-            out = norms._golden_max(counted, lo, hi, scale)
-        assert len(calls) <= norms._GOLDEN_ITERS + 2
+            m.setattr(norms_compiled, "COMPILED", False)
+            out = functions._golden_max(counted, lo, hi, scale)
+        assert len(calls) <= functions._GOLDEN_ITERS + 2
         assert all(size == lo.size for size in calls)   # one point per bracket and call
         return out
 
@@ -748,8 +737,8 @@ def test_speculative_golden_section_is_one_call_per_iteration(monkeypatch, depth
     hi[0] = lo[0]                                          # zero-width brackets
     hi[1, :2] = lo[1, :2] + 1.5                            # wide ones
     flat = lambda th: np.ones_like(th)                     # noqa: E731 - every value ties
-    assert norms._jitted(norms._golden_points_loop) is not None   # the speculative path runs
+    assert norms_compiled.compile_loop(functions._golden_points_loop) is not None   # the speculative path runs
     for fun in (f, flat):
         for scale in (1.0, 20.0, 1e-6):
-            np.testing.assert_array_equal(norms._golden_max(fun, lo, hi, scale, depth),
+            np.testing.assert_array_equal(functions._golden_max(fun, lo, hi, scale, depth),
                                           one_call_per_iteration(fun, lo, hi, scale))

@@ -13,7 +13,8 @@ import numpy as np
 
 from roa_cli.dde.initial import HistoryTable
 from roa_cli.errors import StudyError
-from roa_cli.norms import Norm, hermite_coefficients
+from roa_cli.norms import Norm
+from roa_cli.norms.cubic import hermite_coefficients
 from roa_cli.study.limits import MAX_RADIUS
 
 log = logging.getLogger(__name__)

@@ -27,7 +27,7 @@ import numpy as np
 
 from roa_cli.dde.controller import propagated_breakpoints
 from roa_cli.dde.initial import HistoryTable, hermite, hermite_slope
-from roa_cli.norms import window_geometry
+from roa_cli.norms.window import window_geometry
 
 #: samples beyond the window used to fit the spline slopes at the window's ends
 EXTRA = 3

@@ -341,8 +341,8 @@ def test_engine_results_do_not_depend_on_the_window_implementation(monkeypatch, 
     samples the engine returned."""
     import os
 
-    from roa_cli import norms
     from roa_cli.dde.initial import sampled_table
+    from roa_cli.norms import sliding
 
     monkeypatch.chdir(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     x0 = np.array([[0.1, 0.1], [-0.2, -0.65], [0.5, -0.5], [0.0, 0.8], [-0.6, 0.3], [1.2, 1.2],
@@ -356,7 +356,7 @@ def test_engine_results_do_not_depend_on_the_window_implementation(monkeypatch, 
                            x0[:, 1:] * wave[None, :]], axis=2)
         table = sampled_table(theta, values)
     fast, norm, _ = _swing_study_run(x0, 600.0, table)
-    monkeypatch.setattr(norms, "_COMPILED_MAX", [None])
+    monkeypatch.setattr(sliding, "_COMPILED_MAX", [None])
     ref, _, _ = _swing_study_run(x0, 600.0, table)
     assert {t.verdict for t in ref} >= {"converged", "diverged"}
     for a, b in zip(ref, fast):

@@ -1,11 +1,10 @@
 """hypot(x, y) = sqrt(x^2 + y^2) for the compiled norm loops, row by row and vectorised.
 
 r(t) of the swing study is one hypot per output sample (the outer 2-norm of eq:QNorm_PC), and
-libm's hypot is slow: 23 to 35 ns a call on this machine, the bulk of the compiled sliding
-window's time. :func:`hypot_into` computes it with Borges' algorithm ("An improved algorithm
-for hypot(a, b)", 2019), the one glibc 2.35 and later uses where it is built without FMA
-(x86-64): a square root corrected by one division, in a loop numba vectorises (3 - 6 ns a
-value; ``python bench/micro.py hypot``).
+a call of libm's hypot is the bulk of the compiled sliding window's time. :func:`hypot_into`
+computes it with Borges' algorithm ("An improved algorithm for hypot(a, b)", 2019), the one
+glibc 2.35 and later uses where it is built without FMA (x86-64): a square root corrected by
+one division, in a loop numba vectorises (``python bench/micro.py hypot`` times both).
 
 The numbers must stay those of ``np.hypot`` (the numpy reference paths of roa_cli.norms use
 it, and the compiled ones are pinned to them bit for bit). So the fast loop is used only where
