@@ -13,7 +13,8 @@ import pytest
 
 from roa_cli.errors import InputError, StudyError
 from roa_cli.study.load import load_study, load_study_text, study_hash
-from roa_cli.sweep import read_sweep, run_sweep, stability_at, study_at, study_text_at
+from roa_cli.study.overrides import study_at, study_text_at
+from roa_cli.sweep import read_sweep, run_sweep, stability_at
 from tests.report._runs import write_study
 
 STUDIES = os.path.join(os.path.dirname(__file__), os.pardir, "studies")
