@@ -43,7 +43,8 @@ def test_command(study, phi, run, plot, t_end, backend, absolute, as_json):
     """Simulate one initial function of STUDY: converged or not, ||phi||_X, when it was
     decided. Exit code 0 for every verdict except 'failed' (1)."""
     from roa_cli.errors import InputError
-    from roa_cli.report.probe import best_bound, parse_phi, plot_probe, probe
+    from roa_cli.probe import best_bound, parse_phi, probe
+    from roa_cli.report.figures import plot_probe
     from roa_cli.study.load import check_t_end, load_study, require_delays
 
     st = load_study(study)

@@ -10,6 +10,7 @@ roa_cli.report.build) and a path, saves one file and returns the Figure (tests i
 | :func:`fig_p1_p2_plane` | fig:p1_p2_plane | ``fig_p1_p2_plane.<fmt>`` |
 | :func:`fig_limit_cycles` | fig:limit_cycles | ``fig_limit_cycles.<fmt>`` |
 | :func:`fig_limit_cycles_norms` | fig:limit_cycles_norms | ``fig_limit_cycles_norms.<fmt>`` |
+| :func:`plot_probe` | (``roa test --plot``) | the path given |
 
 Symbols as in the paper: x(t; phi), ||x_t||_X, p_1, p_2, R_hat^k_X, R_hat^T_X, R_hat^LC_X.
 """
@@ -467,3 +468,38 @@ def fig_limit_cycles_norms(curves: Sequence[NormCurve], path: str, *, parameter:
     fig.legend(fontsize=8, loc="outside lower center", ncols=2)   # 3 long labels overflow
     ax.grid(True, lw=0.3, alpha=0.5)
     return _save(fig, path)
+
+
+def plot_probe(res, path: str, *, states: Sequence[str], space: str,
+               converged_below: float, escaped_above: float) -> None:
+    """``roa test --plot`` of a roa_cli.probe.ProbeResult: x(t; phi) with phi on [-tau, 0]
+    (top) and t -> ||x_t||_X (bottom, log scale) with the decision thresholds and the best
+    known bound."""
+    X = _space_symbol(space)
+    tr = res.trajectory
+    fig = Figure(figsize=(7.2, 5.6), layout="constrained")
+    a1, a2 = fig.subplots(2, 1, sharex=True)
+    for i, s in enumerate(states):
+        a1.plot(np.concatenate((res.theta, tr.t)), np.concatenate((res.phi_values[:, i],
+                                                                    tr.x[:, i])),
+                lw=0.9, label=f"${_label_state(s)}(t;\\phi)$")
+    a1.axvspan(res.theta[0], 0.0, color="0.92", zorder=0)
+    shifted = res.x_e is not None and not res.x_e.is_zero
+    a1.set_ylabel(r"$x(t;\phi) - x_e$" if shifted else r"$x(t;\phi)$")
+    a1.legend(fontsize=8, loc="upper right")
+    a1.set_title(f"{', '.join(f'{k} = {v}' for k, v in res.phi.items())}: {res.verdict} at "
+                 f"t = {res.t_decided:.6g}, $\\|\\phi\\|_{{{X}}}$ = {res.norm:.6g}", fontsize=9)
+    with np.errstate(divide="ignore"):
+        r = np.where(tr.r > 0, tr.r, np.nan)
+    a2.semilogy(tr.t, r, color="black", lw=0.9, label=f"$\\|x_t\\|_{{{X}}}$")
+    a2.axhline(converged_below, color="tab:green", ls=":", lw=1,
+               label=f"converged_below = {converged_below:g}")
+    a2.axhline(escaped_above, color="tab:red", ls=":", lw=1,
+               label=f"escaped_above = {escaped_above:g}")
+    if res.best and res.best.get("R_hat") is not None:
+        a2.axhline(res.best["R_hat"], color="tab:blue", ls="--", lw=1,
+                   label=f"best bound $\\hat R_{{{X}}}$ = {res.best['R_hat']:.4g}")
+    a2.set_xlabel("$t$")
+    a2.set_ylabel(f"$\\|x_t\\|_{{{X}}}$")
+    a2.legend(fontsize=7, loc="best")
+    fig.savefig(path, dpi=130)

@@ -4,7 +4,9 @@ The user writes phi per state as an expression of theta in [-tau_max, 0] and the
 parameters and constants (the same whitelist as a family's ``phi``; states not given are 0).
 It becomes a family without parameters (roa_cli.families), so its norm is the exact
 ||phi||_X of roa_cli.norms and the engine integrates its exact cubic Hermite table, with the
-study's solver settings and verdict rules (sec:SimApproach, eq:hat_D_X_numerical).
+study's solver settings and verdict rules (sec:SimApproach, eq:hat_D_X_numerical). The
+best known bound comes from a run file (roa_cli.report.bounds); the figure of ``--plot`` is
+roa_cli.report.figures.plot_probe.
 """
 
 from __future__ import annotations
@@ -178,41 +180,3 @@ def _absolute(spec, states, x_e: np.ndarray):
 
     mapping = {Sym(shift_symbol(s)): Num(float(v)) for s, v in zip(states, x_e)}
     return replace(spec, phi=tuple(substitute(node, mapping) for node in spec.phi))
-
-
-def plot_probe(res: ProbeResult, path: str, *, states: Sequence[str], space: str,
-               converged_below: float, escaped_above: float) -> None:
-    """x(t; phi) with phi on [-tau, 0] (top) and t -> ||x_t||_X (bottom, log scale) with the
-    decision thresholds and the best known bound."""
-    from matplotlib.figure import Figure
-
-    from roa_cli.report.figures import _label_state, _space_symbol
-
-    X = _space_symbol(space)
-    tr = res.trajectory
-    fig = Figure(figsize=(7.2, 5.6), layout="constrained")
-    a1, a2 = fig.subplots(2, 1, sharex=True)
-    for i, s in enumerate(states):
-        a1.plot(np.concatenate((res.theta, tr.t)), np.concatenate((res.phi_values[:, i],
-                                                                    tr.x[:, i])),
-                lw=0.9, label=f"${_label_state(s)}(t;\\phi)$")
-    a1.axvspan(res.theta[0], 0.0, color="0.92", zorder=0)
-    shifted = res.x_e is not None and not res.x_e.is_zero
-    a1.set_ylabel(r"$x(t;\phi) - x_e$" if shifted else r"$x(t;\phi)$")
-    a1.legend(fontsize=8, loc="upper right")
-    a1.set_title(f"{', '.join(f'{k} = {v}' for k, v in res.phi.items())}: {res.verdict} at "
-                 f"t = {res.t_decided:.6g}, $\\|\\phi\\|_{{{X}}}$ = {res.norm:.6g}", fontsize=9)
-    with np.errstate(divide="ignore"):
-        r = np.where(tr.r > 0, tr.r, np.nan)
-    a2.semilogy(tr.t, r, color="black", lw=0.9, label=f"$\\|x_t\\|_{{{X}}}$")
-    a2.axhline(converged_below, color="tab:green", ls=":", lw=1,
-               label=f"converged_below = {converged_below:g}")
-    a2.axhline(escaped_above, color="tab:red", ls=":", lw=1,
-               label=f"escaped_above = {escaped_above:g}")
-    if res.best and res.best.get("R_hat") is not None:
-        a2.axhline(res.best["R_hat"], color="tab:blue", ls="--", lw=1,
-                   label=f"best bound $\\hat R_{{{X}}}$ = {res.best['R_hat']:.4g}")
-    a2.set_xlabel("$t$")
-    a2.set_ylabel(f"$\\|x_t\\|_{{{X}}}$")
-    a2.legend(fontsize=7, loc="best")
-    fig.savefig(path, dpi=130)

@@ -7,9 +7,11 @@ import math
 import pytest
 
 from roa_cli.errors import ExpressionError, InputError, StoreMismatchError
-from roa_cli.report.probe import best_bound, parse_phi, plot_probe, probe
+from roa_cli.probe import best_bound, parse_phi, probe
+from roa_cli.report.figures import plot_probe
 from roa_cli.study.load import load_study
 from tests.report._runs import write_study
+from tests.report.conftest import cubic_run, scan_only  # noqa: F401 (the shared run files)
 
 
 @pytest.fixture(scope="module")
