@@ -2,8 +2,7 @@
 
 One module per command under roa_cli/cli/; registering one is one line of ``COMMANDS`` below.
 A command's module is imported only when that command runs (``roa --help`` lists them from
-``SUMMARIES``): importing all of them pulls in scipy for ``bifurcate`` and costs 1.6-2.4 s of
-every ``roa scan`` on a 2-core machine.
+``SUMMARIES``): importing all of them would pull scipy (for ``bifurcate``) into every command.
 """
 
 from __future__ import annotations
@@ -30,8 +29,7 @@ COMMANDS = {
 }
 
 #: the first sentence of each command's help, which ``roa --help`` lists without importing
-#: the command (importing all of them took 3.5 s); tests/cli/test_main.py checks that each
-#: is the command's own
+#: the command; tests/cli/test_main.py checks that each is the command's own
 SUMMARIES = {
     "validate": "Parse and check STUDY; print what was understood.",
     "bifurcate": "Equilibria, stability along the parameter, Hopf points and the periodic "

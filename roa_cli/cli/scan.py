@@ -116,8 +116,8 @@ def _a_failure_reason(output: str, families: list[str]) -> str:
 @verbose_option
 @handle_errors
 @cluster_options
-def scan(study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
-         resume, t_end, backend, quiet, as_json, executor):
+def scan(*, study, output, families, rays, scheme, grid, refine, lookahead, count_undecided,
+          resume, t_end, backend, quiet, as_json, executor):
     """Simulate the study's primary families; store every trajectory; print R_hat."""
     from roa_cli.scan.run import run_scan
     from roa_cli.study.load import check_t_end, load_study, require_delays

@@ -46,9 +46,9 @@ def _fmt(v) -> str:
 @verbose_option
 @handle_errors
 @cluster_options
-def secondary(run, verify, refine, families, candidates, count_undecided, tighten,
-              scale_tolerance, ray_tolerance, per_round, t_end, resume, backend, quiet,
-              as_json, executor):
+def secondary(*, run, verify, refine, families, candidates, count_undecided, tighten,
+               scale_tolerance, ray_tolerance, per_round, t_end, resume, backend, quiet,
+               as_json, executor):
     """Secondary initial functions from the trajectories stored in RUN.h5; print R_hat_T.
 
     For every non-convergent stored trajectory the state x_t of smallest norm is found; the

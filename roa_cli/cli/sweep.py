@@ -84,8 +84,8 @@ def _values(ctx, param, value):
 @verbose_option
 @handle_errors
 @cluster_options
-def sweep(study, output, families, values, rays, half_rays, secondary, refine, t_end, backend,
-          keep_runs, run, resume, plots, fmt, quiet, as_json, lower, executor):
+def sweep(*, study, output, families, values, rays, half_rays, secondary, refine, t_end,
+          backend, keep_runs, run, resume, plots, fmt, quiet, as_json, lower, executor):
     """Bounds on the radius of attraction at every value of the study's sweep parameter."""
     from roa_cli.cli.progress import RoundProgress
     from roa_cli.cli.report import _open

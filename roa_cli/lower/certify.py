@@ -302,7 +302,7 @@ def _certify(system, pb, rem, weights, r_float, no_root_right) -> Certificate:
         a2 = ball.upper((p + q) / 2 + (((p - q) / 2) ** 2 + arb(mu) * arb(mu)).sqrt())
     # alpha1: Kharitonov's block matrix proved positive definite at alpha, or the Schur bound
     a1_float = _float_alpha1(pb, weights, h, w2)
-    kh = _kharitonov(A0, A1D, d0, d1, h, w2, D, n, a1_float, a2)
+    kh = _kharitonov(A0, A1D, d0, d1, h, w2, D, alpha_float=a1_float, a2=a2)
     lam = ball.lambda_min_lower(U0)
     sch = ball.lower(arb(lam) - schur) if (w1 > 0 or not d) and math.isfinite(lam) else -math.inf
     a1 = min(max(kh, sch), a2)
@@ -364,10 +364,12 @@ def _float_alpha1(pb, weights, h, w2) -> float:
     return alpha1(pb.A0, np.zeros((n, 0)), weights.W0, np.zeros((0, 0)))
 
 
-def _kharitonov(A0, A1D, d0, d1, h, w2, D, n, alpha_float, a2) -> float:
-    """The largest tried alpha with [[W0 + h w2 I_D + alpha (A0 + A0^T), alpha A1D],
-    [alpha A1D^T, W1]] proved positive definite (0 if none)."""
+def _kharitonov(A0, A1D, d0, d1, h, w2, D, *, alpha_float: float, a2: float) -> float:
+    """The largest tried alpha (up to min(alpha_float, a2)) with [[W0 + h w2 I_D + alpha (A0 +
+    A0^T), alpha A1D], [alpha A1D^T, W1]] proved positive definite (0 if none); W0 = diag(d0),
+    W1 = diag(d1)."""
     fl = ball.flint()
+    n = len(d0)
     d = len(D)
     top = min(alpha_float, a2) if math.isfinite(alpha_float) else a2
     for f in (1 - 1e-9, 1 - 1e-6, 1 - 1e-3, 0.99, 0.9, 0.5):

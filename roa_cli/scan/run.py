@@ -172,10 +172,6 @@ class Scanner:
         self.simulated = 0
 
     # -- one batch --------------------------------------------------------------------------
-    def run_round(self, requests: list[schemes.Request], pass_id: int) -> np.ndarray:
-        """Simulate the requests; returns a non-convergent flag per request (counted verdicts)."""
-        return self._finish_round(self._start_round(requests, pass_id))
-
     def _start_round(self, requests: list[schemes.Request], pass_id: int):
         """Register a round's requests with their sets and simulate them (in-process), or
         start them on the executor's cluster (roa_cli.cluster); :meth:`_finish_round` ends it."""
@@ -408,16 +404,31 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
         recipe = None if executor is None else Recipe.of(study, families, solver_overrides)
         sc = Scanner(ctx, f, count_undecided, backend, progress, executor, recipe)
         try:
-            return _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead,
-                             grid, resume, warnings)
+            return _run_scan(sc, path, _Request(kind, rays, refine, lookahead, grid, resume),
+                             t0, warnings)
         except (KeyboardInterrupt, ClusterError):
             sc.keep_decided()
             raise
 
 
-def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, grid, resume,
-              warnings):
-    """run_scan's passes on the open file."""
+@dataclass(frozen=True)
+class _Request:
+    """What the command asks of run_scan beyond the study (None: the study's value)."""
+
+    kind: str
+    rays: object
+    refine: bool
+    lookahead: int
+    grid: object
+    resume: bool
+
+
+def _run_scan(sc: Scanner, path: str, req: _Request, t0: float, warnings: list) -> ScanResult:
+    """run_scan's passes on the open file of ``sc``."""
+    f, ctx = sc.f, sc.ctx
+    study, spec = ctx.study, ctx.study.scan
+    kind, rays, refine, lookahead, grid, resume = (req.kind, req.rays, req.refine,
+                                                   req.lookahead, req.grid, req.resume)
     _check_solver(f["scan"], ctx.options, path)
     nrays = int(rays or spec.rays)
     record = json.dumps({"scheme": kind, "families": [s.name for s in ctx.specs],
@@ -445,7 +456,7 @@ def _run_scan(sc, f, ctx, study, path, spec, kind, t0, rays, refine, lookahead, 
     extra = {}
     if kind == "star":
         sch = schemes.StarScheme(m, nrays, spec.radius, spec.step, spec.tolerance,
-                                 spec.odd, lookahead, spec.seed)
+                                 odd=spec.odd, lookahead=lookahead, seed=spec.seed)
         sc.run_scheme(sch, passes, "star")
         main_bounds = sc.bounds()
         if refine:
@@ -570,8 +581,8 @@ def _refine(sc: Scanner, main, spec, pass_id, lookahead, before) -> dict:
         tops.append(np.concatenate([np.where(ends, lo, spec.radius[1]),
                                     np.full(len(extra), spec.radius[1])]))
     fine = schemes.StarScheme([len(f.params) for f in sc.ctx.families], 0, spec.radius,
-                              fine_step, spec.tolerance, spec.odd, lookahead, spec.seed,
-                              ray_directions=dirs, ray_tops=tops)
+                              fine_step, spec.tolerance, odd=spec.odd, lookahead=lookahead,
+                              seed=spec.seed, ray_directions=dirs, ray_tops=tops)
     sc.run_scheme(fine, pass_id + 1, "refine")
     after = sc.bounds()
     out = {}

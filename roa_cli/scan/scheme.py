@@ -78,7 +78,7 @@ class StarScheme:
     name = "star"
 
     def __init__(self, param_counts: list[int], rays: int, radius: tuple[float, float],
-                 step: float, tolerance: float, odd: bool = False, lookahead: int = 1,
+                 step: float, tolerance: float, *, odd: bool = False, lookahead: int = 1,
                  seed: int = 0, ray_directions: list[np.ndarray] | None = None,
                  ray_tops: list[np.ndarray] | None = None):
         self.radius = radius

@@ -24,7 +24,7 @@ import json
 import logging
 import os
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import h5py
 import numpy as np
@@ -251,8 +251,9 @@ def run_secondary(path, *, verify: bool = True, refine: bool = False,
         res.wall = time.perf_counter() - t0
         store.write_summary(top, res, complete=not refine)
         if refine:
-            _refine(ctx, sim, f, top, res, counted, candidates, verify, scale_tolerance,
-                    ray_tolerance, per_round, max_rounds, fam_index, tighten)
+            how = _RefineSettings(counted, candidates, verify, scale_tolerance, ray_tolerance,
+                                  per_round, max_rounds, tighten)
+            _refine(ctx, sim, f, top, res, how, fam_index)
             res.simulated, res.replayed = sim.simulated, sim.replayed
             res.wall = time.perf_counter() - t0
             store.write_summary(top, res, complete=True)
@@ -319,8 +320,22 @@ def _ray_bracket(idx, row: int, fam) -> tuple[Optional[dict], str]:
             "pass": int(idx.pass_[row]), "source_row": row}, ""
 
 
-def _refine(ctx, sim, f, top, res, counted, candidates, verify, scale_tol, ray_tol,
-            per_round, max_rounds, fam_index, tighten) -> None:
+class _RefineSettings(NamedTuple):
+    """run_secondary's arguments that the refinement follows."""
+
+    counted: tuple
+    candidates: int
+    verify: bool
+    scale_tol: float
+    ray_tol: float
+    per_round: int
+    max_rounds: int
+    tighten: float
+
+
+def _refine(ctx, sim, f, top, res, how: _RefineSettings, fam_index) -> None:
+    """The refinement beyond the paper (``--refine``) into ``/secondary/refine``."""
+    counted, candidates, verify, scale_tol, ray_tol, per_round, max_rounds, tighten = how
     rg = top.require_group("refine")
     rg.attrs["description"] = ("refinement beyond the paper: scale bisection of s * phi_sec and "
                                "a fine bisection of each family's best ray (edge tracking)")
