@@ -26,8 +26,8 @@ import roa_cli.cli.sweep  # noqa: F401
 import roa_cli.cli.test  # noqa: F401
 import roa_cli.cli.validate  # noqa: F401
 import roa_cli.lower.run  # noqa: F401 - what those commands import when they run
+import roa_cli.probe  # noqa: F401
 import roa_cli.report.build  # noqa: F401
-import roa_cli.report.probe  # noqa: F401
 import roa_cli.scan.run  # noqa: F401
 import roa_cli.secondary  # noqa: F401
 import roa_cli.store.check  # noqa: F401
