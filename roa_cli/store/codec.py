@@ -32,10 +32,10 @@ import numpy as np
 from roa_cli.jit import jitted as _jitted
 
 
-def jitted(fn):
+def jitted(fn, helpers: tuple = ()):
     """``fn`` compiled without the GIL (roa_cli.jit.jitted), None without numba (then the
     same function runs as plain Python: the same bytes, slowly)."""
-    return _jitted(fn, nogil=True)
+    return _jitted(fn, nogil=True, helpers=helpers)
 
 
 MAX_ORDER = 5
@@ -56,6 +56,242 @@ def max_bytes(count: np.ndarray, width: int) -> int:
     return int(np.sum(count)) * width * 8
 
 
+def _bit_length(u):
+    """The number of bits of the uint64 ``u`` (0 for 0); compiled: one count of leading
+    zeros (see _compiled_bit_length)."""
+    return int(u).bit_length()
+
+
+def _compiled_bit_length() -> None:
+    """Give compiled code its own _bit_length: 64 minus LLVM's count of leading zeros (one
+    instruction instead of a cascade of branches), through numba's extension API."""
+    try:
+        from llvmlite import ir
+        from numba import types
+        from numba.extending import intrinsic, overload
+    except ImportError:   # pragma: no cover - numba missing
+        return
+
+    @intrinsic
+    def ctlz(typingctx, u):
+        def codegen(context, builder, signature, args):
+            return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 0))
+        return types.uint64(types.uint64), codegen
+
+    @overload(_bit_length)
+    def bit_length(u):
+        return lambda u: 64 - np.int64(ctlz(np.uint64(u)))
+
+
+_compiled_bit_length()
+
+
+def _put_be(out, pos, word, nbytes):
+    """The low ``nbytes`` bytes of the uint64 ``word`` into out[pos:], most significant
+    first."""
+    for b in range(nbytes):
+        out[pos + b] = np.uint8((word >> np.uint64(8 * (nbytes - 1 - b))) & np.uint64(255))
+
+
+def _put_le(out, pos, word):
+    """The uint64 ``word`` into out[pos:pos + 8], little-endian."""
+    for b in range(8):
+        out[pos + b] = np.uint8((word >> np.uint64(8 * b)) & np.uint64(255))
+
+
+def _piece_quanta(x, s0, c, q, rel, qp, qi):
+    """Column j's quantum qp[j]: q_j, or the largest power of two <= rel_j min |x_j| over
+    the piece where that is coarser; qi = 1 / qp (exact: powers of two)."""
+    n = x.shape[1]
+    for j in range(qp.shape[0]):
+        qp[j] = q[j]
+        if rel[j] > 0 and j < n and c > 0:
+            low = np.inf
+            for i in range(c):
+                a = abs(x[s0 + i, j])
+                if not (a >= low):           # NaN too: then the piece is raw anyway
+                    low = a
+            t = rel[j] * low
+            if t > q[j] and t < 1e300:
+                qp[j] = 2.0 ** np.floor(np.log2(t))
+        qi[j] = 1.0 / qp[j]
+
+
+def _quantise(x, r, s0, c, qi, Q):
+    """Q[j, :c] = rint(v_j / q_j) of the states and log r; False (Q unusable) if a value is
+    not finite or |v / q| >= 2^50 (the piece is then stored raw)."""
+    n = x.shape[1]
+    ok = True
+    for j in range(n):
+        s = qi[j]
+        for i in range(c):
+            sv = x[s0 + i, j] * s
+            good = abs(sv) < _LIMIT              # NaN fails too
+            ok = ok & good
+            Q[j, i] = np.int64(np.rint(sv if good else 0.0))
+    s = qi[n]
+    for i in range(c):
+        rv = r[s0 + i]
+        sv = np.log(rv) * s if rv > 0 else -np.inf
+        good = abs(sv) < _LIMIT
+        ok = ok & good
+        Q[n, i] = np.int64(np.rint(sv if good else 0.0))
+    return ok
+
+
+def _choose_order(Qj, c, cost, A):
+    """The difference order of the fewest estimated bits from the first ORDER_PREFIX values:
+    its heads, and log2 of the mean |Delta^d Q| (each counted up to 2^16: a jump's values
+    become exceptions; the sums are of integers below 2^25, exact). A: int64 scratch of
+    ORDER_PREFIX values."""
+    top = min(MAX_ORDER, c - 1)
+    pre = min(c, ORDER_PREFIX)
+    for i in range(pre):
+        A[i] = Qj[i]
+    for d in range(top + 1):             # A[i] = Delta^d Q[i - d] for i >= d
+        total = 0
+        last = A[d]
+        for i in range(d, pre):
+            cur = A[i]
+            a = -cur if cur < 0 else cur
+            total += a if a < 65536 else 65536
+            A[i] = cur - last
+            last = cur
+        cost[d] = float(total)
+    best = 0
+    best_bits = 0.0
+    for d in range(top + 1):
+        m = c - d
+        bits = 64.0 * d + m * (2.0 + np.log2(1.0 + 2.0 * cost[d] / max(pre - d, 1)))
+        if d == 0 or bits < best_bits:
+            best, best_bits = d, bits
+    return best
+
+
+def _residuals(Qj, c, best, heads, Uj, hist_n, hist_s, hist_i, P):
+    """Delta^best of Qj[:c] (heads[d] = Delta^d Q[0]), zig-zag mapped into Uj[:c - best],
+    and the histogram of their bit lengths: counts hist_n[b] and sums hist_s[b] (added up
+    in integers where they are exact, which is every bin below 2^40: the same sums as
+    adding them as floats; hist_i (8, 66): four interleaved partial histograms of each, so
+    that consecutive values do not wait for each other). One pass, the differences of each
+    level in registers (P: int64 scratch of MAX_ORDER). Returns the largest bit length."""
+    for d in range(MAX_ORDER):
+        P[d] = 0
+    for i in range(min(best, c)):        # level d is Delta^d Q[i - d] from i = d on
+        v = Qj[i]
+        for d in range(best):
+            if d == i:
+                heads[d] = v
+            old = P[d]
+            P[d] = v
+            v = v - old
+    p0, p1, p2, p3, p4 = P[0], P[1], P[2], P[3], P[4]
+    for b in range(66):
+        hist_s[b] = 0.0
+        for lane in range(8):
+            hist_i[lane, b] = 0
+    nbit = 0
+    for i in range(best, c):
+        v = Qj[i]                        # (the levels unrolled: they stay in registers)
+        if best >= 1:
+            t = v - p0
+            p0 = v
+            v = t
+        if best >= 2:
+            t = v - p1
+            p1 = v
+            v = t
+        if best >= 3:
+            t = v - p2
+            p2 = v
+            v = t
+        if best >= 4:
+            t = v - p3
+            p3 = v
+            v = t
+        if best >= 5:
+            t = v - p4
+            p4 = v
+            v = t
+        u = np.uint64((v << 1) ^ (v >> 63))
+        Uj[i - best] = u
+        b = _bit_length(u)
+        lane = i & 3
+        hist_i[lane, b] += np.uint64(1)
+        if b <= 40:
+            hist_i[lane + 4, b] += u
+        else:
+            hist_s[b] += float(u)
+        nbit = max(nbit, b)
+    for b in range(66):
+        hist_n[b] = float(hist_i[0, b] + hist_i[1, b] + hist_i[2, b] + hist_i[3, b])
+        if b <= 40:
+            hist_s[b] = float(hist_i[4, b] + hist_i[5, b] + hist_i[6, b] + hist_i[7, b])
+    return nbit
+
+
+def _choose_rice(m, nbit, hist_n, hist_s):
+    """The Rice parameter k of the fewest estimated bits (escaped values: ESCAPE + 64)."""
+    k_best = 0
+    b_best = 0.0
+    for k in range(nbit + 1):
+        bits = m * (k + 1.0)
+        for b in range(k + 1, nbit + 1):
+            if 2.0 ** (b - 1 - k) >= ESCAPE:
+                bits += hist_n[b] * (ESCAPE + 64.0)
+            else:
+                bits += hist_s[b] / 2.0 ** k
+        if k == 0 or bits < b_best:
+            k_best, b_best = k, bits
+    return k_best
+
+
+def _push_bits(out, pos, acc, nacc, value, bits):
+    """Append the ``bits`` (<= 32) low bits of ``value`` to the bit accumulator (acc, nacc
+    bits in it, < 32), writing out each 32 bits complete. Returns (pos, acc, nacc)."""
+    acc = (acc << np.uint64(bits)) | value
+    nacc += bits
+    if nacc >= 32:
+        nacc -= 32
+        _put_be(out, pos, acc >> np.uint64(nacc), 4)
+        pos += 4
+    return pos, acc, nacc
+
+
+def _put_low_bits(out, pos, Uj, m, k):
+    """The low k bits of Uj[:m], most significant first, padded to a byte, at out[pos:];
+    returns the position after them."""
+    if k == 0:
+        return pos
+    acc = np.uint64(0)
+    nacc = 0
+    mask = (np.uint64(1) << np.uint64(k)) - np.uint64(1) if k < 64 else \
+        np.uint64(0xFFFFFFFFFFFFFFFF)
+    low32 = np.uint64(0xFFFFFFFF)
+    if k > 32:                                # long values: the high part first
+        for i in range(m):
+            u = Uj[i] & mask
+            pos, acc, nacc = _push_bits(out, pos, acc, nacc, u >> np.uint64(32), k - 32)
+            pos, acc, nacc = _push_bits(out, pos, acc, nacc, u & low32, 32)
+    else:                                     # the usual case, inline
+        kk = np.uint64(k)
+        for i in range(m):
+            acc = (acc << kk) | (Uj[i] & mask)
+            nacc += k
+            if nacc >= 32:
+                nacc -= 32
+                _put_be(out, pos, acc >> np.uint64(nacc), 4)
+                pos += 4
+    while nacc >= 8:
+        nacc -= 8
+        out[pos] = np.uint8((acc >> np.uint64(nacc)) & np.uint64(255))
+        pos += 1
+    if nacc > 0:
+        out[pos] = np.uint8((acc << np.uint64(8 - nacc)) & np.uint64(255))
+        pos += 1
+    return pos
+
+
 def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes, Q, U):
     """Encode pieces p (rows starts[p] .. + counts[p] of x (N, n) and r (N,)) one after the
     other into ``out`` from 0; per piece its orders, Rice parameters, quanta (log2) and
@@ -66,13 +302,15 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
     qp = np.empty(w)
     qi = np.empty(w)
     cost = np.zeros(MAX_ORDER + 1)
-    prev = np.zeros(MAX_ORDER + 1, dtype=np.int64)
     heads = np.zeros((w, MAX_ORDER), dtype=np.int64)
     ks = np.zeros(w, dtype=np.int64)
     ds = np.zeros(w, dtype=np.int64)
     hi = np.zeros(w, dtype=np.int64)             # sum of the unary parts per column
     hist_n = np.zeros(66)
     hist_s = np.zeros(66)
+    hist_i = np.zeros((8, 66), dtype=np.uint64)
+    scratch = np.zeros(ORDER_PREFIX, dtype=np.int64)
+    levels = np.zeros(MAX_ORDER, dtype=np.int64)
     fbuf = np.zeros(1)
     ubuf = fbuf.view(np.uint64)
     esc = np.uint64(ESCAPE)
@@ -80,127 +318,27 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
     for p in range(starts.shape[0]):
         s0 = starts[p]
         c = counts[p]
-        raw = False
-        for j in range(w):            # the quantum: q_j, or rel_j min |v_j| if that is coarser
-            qp[j] = q[j]
-            if rel[j] > 0 and j < n and c > 0:
-                low = np.inf
-                for i in range(c):
-                    a = abs(x[s0 + i, j])
-                    if not (a >= low):           # NaN too: then it is raw anyway
-                        low = a
-                t = rel[j] * low
-                if t > q[j] and t < 1e300:
-                    qp[j] = 2.0 ** np.floor(np.log2(t))
-            qi[j] = 1.0 / qp[j]                   # exact: a power of two
-        for i in range(c):
-            for j in range(w):
-                if j < n:
-                    val = x[s0 + i, j]
-                else:
-                    val = np.log(r[s0 + i]) if r[s0 + i] > 0 else -np.inf
-                sv = val * qi[j]
-                if not (abs(sv) < 1125899906842624.0):       # 2^50; NaN fails too
-                    raw = True
-                    break
-                Q[j, i] = np.int64(np.rint(sv))
-            if raw:
-                break
+        _piece_quanta(x, s0, c, q, rel, qp, qi)
+        raw = not _quantise(x, r, s0, c, qi, Q)
         size = 0
         n_exc = 0
         if not raw:
             low_bytes = 0
             unary_bits = 0
             for j in range(w):
-                # estimated bits of each order: its heads, and log2 of the mean |Delta^d Q|
-                # (each |Delta^d Q| counted up to 2^16: a jump's values become exceptions)
-                top = min(MAX_ORDER, c - 1)
-                for d in range(top + 1):
-                    cost[d] = 0.0
-                pre = min(c, ORDER_PREFIX)            # (the order from the piece's prefix)
-                for i in range(pre):
-                    val = Q[j, i]
-                    for d in range(top + 1):
-                        if d > i:
-                            break
-                        old = prev[d]
-                        prev[d] = val
-                        cost[d] += min(abs(val), 65536.0)   # (a jump: few values)
-                        val = val - old
-                best = 0
-                best_bits = 0.0
-                for d in range(top + 1):
-                    m = c - d
-                    bits = 64.0 * d + m * (2.0 + np.log2(1.0 + 2.0 * cost[d] / max(pre - d, 1)))
-                    if d == 0 or bits < best_bits:
-                        best, best_bits = d, bits
+                best = _choose_order(Q[j], c, cost, scratch)
                 ds[j] = best
                 m = c - best
-                for b in range(66):
-                    hist_n[b] = 0.0
-                    hist_s[b] = 0.0
-                nbit = 0
-                for i in range(c):     # Delta^best Q, its heads, zig-zag, bit lengths' histogram
-                    v = Q[j, i]
-                    for d in range(best):
-                        if d > i:
-                            break
-                        if d == i:
-                            heads[j, d] = v
-                        old = prev[d]
-                        prev[d] = v
-                        v = v - old
-                    if i < best:
-                        continue
-                    u = np.uint64((v << 1) ^ (v >> 63))
-                    U[j, i - best] = u
-                    t = u
-                    b = 0
-                    if t >= np.uint64(4294967296):
-                        t >>= np.uint64(32)
-                        b += 32
-                    if t >= np.uint64(65536):
-                        t >>= np.uint64(16)
-                        b += 16
-                    if t >= np.uint64(256):
-                        t >>= np.uint64(8)
-                        b += 8
-                    if t >= np.uint64(16):
-                        t >>= np.uint64(4)
-                        b += 4
-                    if t >= np.uint64(4):
-                        t >>= np.uint64(2)
-                        b += 2
-                    if t >= np.uint64(2):
-                        t >>= np.uint64(1)
-                        b += 1
-                    if t >= np.uint64(1):
-                        b += 1
-                    hist_n[b] += 1.0
-                    hist_s[b] += float(u)
-                    if b > nbit:
-                        nbit = b
-                k_best = 0                            # the k of the fewest estimated bits
-                b_best = 0.0
-                for k in range(nbit + 1):
-                    bits = m * (k + 1.0)
-                    for b in range(k + 1, nbit + 1):
-                        if 2.0 ** (b - 1 - k) >= ESCAPE:
-                            bits += hist_n[b] * (ESCAPE + 64.0)
-                        else:
-                            bits += hist_s[b] / 2.0 ** k
-                    if k == 0 or bits < b_best:
-                        k_best, b_best = k, bits
+                nbit = _residuals(Q[j], c, best, heads[j], U[j], hist_n, hist_s, hist_i, levels)
+                k_best = _choose_rice(m, nbit, hist_n, hist_s)
                 h = 0
                 ne = 0
                 kk = np.uint64(k_best)
-                for i in range(m):
+                for i in range(m):                # the unary bits, escapes as ESCAPE
                     hv = U[j, i] >> kk
-                    if hv >= esc:
-                        h += ESCAPE
-                        ne += 1
-                    else:
-                        h += np.int64(hv)
+                    e = hv >= esc
+                    h += ESCAPE if e else np.int64(hv)
+                    ne += 1 if e else 0
                 ks[j] = k_best
                 hi[j] = h
                 n_exc += ne
@@ -214,10 +352,8 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
             for i in range(c):
                 for j in range(w):
                     fbuf[0] = x[s0 + i, j] if j < n else r[s0 + i]
-                    b = ubuf[0]
-                    for byte in range(8):
-                        out[pos] = np.uint8((b >> np.uint64(8 * byte)) & np.uint64(255))
-                        pos += 1
+                    _put_le(out, pos, ubuf[0])
+                    pos += 8
             for j in range(w):
                 orders[p, j] = RAW
                 rices[p, j] = 0
@@ -227,59 +363,43 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
         start = pos
         for j in range(w):                            # heads, int64 little-endian
             for d in range(ds[j]):
-                b = np.uint64(heads[j, d])
-                for byte in range(8):
-                    out[pos] = np.uint8((b >> np.uint64(8 * byte)) & np.uint64(255))
-                    pos += 1
+                _put_le(out, pos, np.uint64(heads[j, d]))
+                pos += 8
         for j in range(w):                            # the low bits, most significant first
-            k = ks[j]
-            m = c - ds[j]
-            if k > 0:
-                mask = (np.uint64(1) << np.uint64(k)) - np.uint64(1) if k < 64 else \
-                    np.uint64(0xFFFFFFFFFFFFFFFF)
-                acc = np.uint64(0)
-                nacc = 0
-                for i in range(m):
-                    u = U[j, i] & mask
-                    left = k
-                    while left > 0:                   # at most 32 bits at a time
-                        take = min(left, 32)
-                        left -= take
-                        part = (u >> np.uint64(left)) & ((np.uint64(1) << np.uint64(take))
-                                                         - np.uint64(1))
-                        acc = (acc << np.uint64(take)) | part
-                        nacc += take
-                        while nacc >= 8:
-                            nacc -= 8
-                            out[pos] = np.uint8((acc >> np.uint64(nacc)) & np.uint64(255))
-                            pos += 1
-                if nacc > 0:
-                    out[pos] = np.uint8((acc << np.uint64(8 - nacc)) & np.uint64(255))
-                    pos += 1
+            pos = _put_low_bits(out, pos, U[j], c - ds[j], ks[j])
         ubytes = 0
         for j in range(w):
             ubytes += hi[j] + (c - ds[j])
         ubytes = (ubytes + 7) // 8
-        for i in range(ubytes):
-            out[pos + i] = 0
         end = pos + ubytes + 8 * n_exc                # exceptions: backwards from the end
         e = 0
-        bit = 0
-        for j in range(w):                            # the unary parts: zeros, then a 1
+        acc = np.uint64(0)                            # the unary parts: zeros, then a 1
+        nacc = 0                                      # (64 bits at a time, MSB first)
+        for j in range(w):
             kk = np.uint64(ks[j])
             for i in range(c - ds[j]):
                 hv = U[j, i] >> kk
                 if hv >= esc:
-                    bit += ESCAPE
+                    hv = esc
                     e += 1
-                    b = U[j, i]
-                    for byte in range(8):
-                        out[end - 8 * e + byte] = np.uint8((b >> np.uint64(8 * byte))
-                                                           & np.uint64(255))
-                else:
-                    bit += np.int64(hv)
-                out[pos + (bit >> 3)] |= np.uint8(128 >> (bit & 7))
-                bit += 1
+                    _put_le(out, end - 8 * e, U[j, i])
+                nacc += np.int64(hv)
+                if nacc >= 64:
+                    _put_be(out, pos, acc, 8)
+                    pos += 8
+                    acc = np.uint64(0)
+                    nacc -= 64
+                acc |= np.uint64(1) << np.uint64(63 - nacc)
+                nacc += 1
+                if nacc == 64:
+                    _put_be(out, pos, acc, 8)
+                    pos += 8
+                    acc = np.uint64(0)
+                    nacc = 0
+        if nacc > 0:
+            nb = (nacc + 7) // 8
+            _put_be(out, pos, acc >> np.uint64(64 - 8 * nb), nb)
+            pos += nb
         pos = end
         for j in range(w):
             orders[p, j] = ds[j]
@@ -287,6 +407,10 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
             qexp[p, j] = np.int64(np.log2(qp[j]))
         nbytes[p] = pos - start
     return pos
+
+
+_HELPERS = ("_put_be", "_put_le", "_piece_quanta", "_quantise",
+            "_choose_order", "_residuals", "_choose_rice", "_push_bits", "_put_low_bits")
 
 
 def encode(x: np.ndarray, r: np.ndarray, starts: np.ndarray, counts: np.ndarray,
@@ -309,7 +433,7 @@ def encode(x: np.ndarray, r: np.ndarray, starts: np.ndarray, counts: np.ndarray,
     rices = np.empty((P, w), dtype=np.int8)
     qexp = np.empty((P, w), dtype=np.int8)
     nbytes = np.empty(P, dtype=np.int64)
-    fn = jitted(_encode_loop) or _encode_loop
+    fn = jitted(_encode_loop, _HELPERS) or _encode_loop
     used = fn(x, r, starts, counts, np.ascontiguousarray(q, dtype=np.float64), rel, out,
               orders, rices, qexp, nbytes, np.empty((w, C), dtype=np.int64),
               np.empty((w, C), dtype=np.uint64))

@@ -318,6 +318,7 @@ class TrajectorySet:
         # pieces gathered and waiting for the write: their samples (in write order) and rows
         self._out_x = np.empty((0, n))
         self._out_r = np.empty(0)
+        self._spare = (np.empty((0, n)), np.empty(0))   # the buffers of the last write
         self._out_len = 0
         self._out_pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # tid, k0, count
         # the block write in the background writer (roa_cli.store.writer)
@@ -550,7 +551,10 @@ class TrajectorySet:
             return False
         k = self._out_len
         self._wait_write()                  # one write at a time
-        x, r = self._out_x[:k].copy(), self._out_r[:k].copy()
+        # the writer encodes from the gathered buffers themselves; the next pieces go into
+        # those of the write just waited for (free again), so nothing is copied
+        x, r = self._out_x[:k], self._out_r[:k]
+        (self._out_x, self._out_r), self._spare = self._spare, (self._out_x, self._out_r)
         tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
         first = self._next_block
         self._next_block += 1

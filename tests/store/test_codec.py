@@ -123,6 +123,30 @@ def test_the_plain_python_encoder_writes_the_compiled_bytes():
     assert orders[3, 0] == codec.RAW and orders[2, 0] >= 0
 
 
+@pytest.mark.parametrize("noise", [0.0, 1e-9, 1e-6, 1e-3, 1e2])
+def test_every_rice_parameter_and_escape_round_trips(noise):
+    """Noise from none to 2^37 quanta (Rice parameters 0 .. 37, the low bits more than 32
+    at a time), jumps (escaped values) and piece lengths around the 64-bit words of the
+    bit streams: both decoders give the quantised values exactly."""
+    rng = np.random.default_rng(int(noise * 1e9) % 1000)
+    counts = [1, 2, 63, 64, 65, 127, 129, 600, 1031]
+    N = sum(counts)
+    t = np.arange(N) * 0.05
+    x = np.column_stack((np.sin(t), np.cos(0.3 * t))) + rng.normal(0, noise, (N, 2))
+    x[[70, 300, 900], 0] += [3.0, -40.0, 1e4]                 # jumps: escapes
+    r = np.exp(np.sin(t)) + rng.uniform(0, noise, N)
+    q = np.array([2.0 ** -27, 2.0 ** -27, 2.0 ** -12])
+    buf, orders, rices, got = _pieces(x, r, counts, q)
+    at = 0
+    for cnt, v, o in zip(counts, got, orders):
+        ref = np.column_stack((x[at:at + cnt], np.log(r[at:at + cnt])))
+        if o[0] != codec.RAW:
+            assert np.array_equal(v, np.rint(ref / q) * q)
+        at += cnt
+    if noise == 1e2:
+        assert rices.max() > 32
+
+
 def test_a_short_buffer_is_an_error_not_garbage():
     t = np.arange(200) * 0.05
     q = np.array([2.0 ** -27, 2.0 ** -12])
