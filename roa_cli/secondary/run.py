@@ -141,7 +141,7 @@ def _verify(sim: Simulator, parent: h5py.Group, ctx, cands: list[Candidate], fam
     for gname, s, attr, how in runs:
         tset = _tset(parent.require_group(gname), ctx, ("family", "candidate"),
                      doc + how + " (p: family index in the 'families' attribute, candidate "
-                     "index)", names)
+                     "index)", names, options=s.options)
         if s is not sim:
             tset.g.attrs["rtol"], tset.g.attrs["atol"] = s.options.rtol, s.options.atol
         seen: dict[str, int] = {}
@@ -282,8 +282,11 @@ def _resumable(f: h5py.File, path: str, record: str, scan_rows: str,
     return top
 
 
-def _tset(g: h5py.Group, ctx: _Context, params, doc: str, families=None) -> TrajectorySet:
-    ts = TrajectorySet.for_system(g, ctx.system, ctx.options, params)
+def _tset(g: h5py.Group, ctx: _Context, params, doc: str, families=None,
+          options=None) -> TrajectorySet:
+    """The trajectory set of ``g`` for simulations under ``options`` (the study's solver
+    by default): its quanta follow their tolerances from its first row on."""
+    ts = TrajectorySet.for_system(g, ctx.system, options or ctx.options, params)
     g.attrs["description"] = doc
     if families is not None:
         g.attrs["families"] = list(families)
