@@ -457,11 +457,41 @@ def replace_group(parent: h5py.Group, name: str) -> h5py.Group:
     return parent.create_group(name)
 
 
+def _copy_members(src: h5py.Group, dst: h5py.Group) -> None:
+    """Every member of ``src`` into ``dst`` by HDF5's object copy, except trajectory sets
+    with orphan samples (roa_cli.store.trajectories.copy_without_orphans) and the groups
+    that hold them (copied member by member)."""
+    from roa_cli.store.trajectories import copy_attrs, copy_without_orphans, orphan_bytes
+
+    waste: set[str] = set()
+
+    def visit(name, obj):
+        if isinstance(obj, h5py.Group) and {"traj", "pieces", "samples"} <= set(obj):
+            if orphan_bytes(obj) or np.any(obj["pieces/traj"][...] < 0):
+                waste.add(obj.name)
+    src.visititems(visit)
+
+    def copy(group: h5py.Group, into: h5py.Group) -> None:
+        for key in group:
+            obj = group[key]
+            if obj.name in waste:
+                copy_without_orphans(obj, into)
+            elif isinstance(obj, h5py.Group) and any(w.startswith(obj.name + "/")
+                                                     for w in waste):
+                sub = into.create_group(key)
+                copy_attrs(obj, sub)
+                copy(obj, sub)
+            else:
+                group.copy(obj, into, name=key)
+    copy(src, dst)
+
+
 def reclaim(path: str | os.PathLike) -> tuple[int, int]:
     """Rewrite a run file without the space that nothing in it points to (objects deleted or
     rewritten by later runs, see :func:`_fcpl`; bytes a killed writer left past the end of
-    its last flush): every group, dataset and attribute is copied into a new file (HDF5's
-    object copy, the stored chunks as they are), which then replaces ``path``. Takes the
+    its last flush; the samples of orphan pieces): every group, dataset and attribute is
+    copied into a new file (HDF5's object copy, the stored chunks as they are; the
+    trajectory sets with orphans without them), which then replaces ``path``. Takes the
     writer's lock (a file being written is refused). Returns (bytes before, bytes after)."""
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -480,8 +510,7 @@ def reclaim(path: str | os.PathLike) -> tuple[int, int]:
                         dst.attrs.create(name, src.attrs[name],
                                          dtype=src.attrs.get_id(name).dtype)
                     dst.attrs["writer"] = ""
-                    for name in src:
-                        src.copy(src[name], dst, name=name)
+                    _copy_members(src, dst)
                 finally:
                     dst.close()
         except OSError as exc:

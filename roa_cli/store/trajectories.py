@@ -265,6 +265,7 @@ class TrajectorySet:
         self.rel = np.array([float(group.attrs.get("rtol", 0.0))] * n + [0.0])
         self.breaks = np.asarray(group.attrs.get("breaks", []), dtype=float)
         self.breaks = self.breaks[self.breaks > 0]
+        self._piece_starts = _stretch_starts(self.breaks, self.dt)
         t = group.require_group("traj")
         self.samples = group.require_group("samples")
         pc = group.require_group("pieces")
@@ -497,7 +498,11 @@ class TrajectorySet:
 
     def _spill(self, slots: np.ndarray, final: bool = False) -> None:
         """One piece per trajectory of ``slots`` (in that order) from its buffered segments;
-        ``final``: at the verdict (else an early spill, counted in ``spilled``)."""
+        ``final``: at the verdict (else an early spill, counted in ``spilled``). An early
+        spill ends at the last piece boundary (_piece_floor) its samples reach and keeps
+        the rest buffered: pieces are cut where they would be in a run that never spilled
+        early, so a piece's quanta (which depend on its samples) do not depend on when the
+        buffers filled (a resumed run's ones fill otherwise)."""
         slots = np.asarray(slots, dtype=np.int64)
         seg_slot, seg_k0, seg_start, seg_count = self._segments()
         if slots.size == 0 or seg_slot.size == 0:
@@ -509,21 +514,36 @@ class TrajectorySet:
         if picked.size == 0:
             return
         picked = picked[np.argsort(seg_rank[picked], kind="stable")]
-        cnt = seg_count[picked]
-        total = int(cnt.sum())
+        take = seg_count[picked]
+        if not final:
+            r = seg_rank[picked]
+            lasts = np.append(np.flatnonzero(r[1:] != r[:-1]), r.size - 1)
+            ends = _piece_floor(seg_k0[picked[lasts]] + take[lasts], self._piece_starts)
+            ends = np.repeat(ends, np.diff(np.concatenate(([0], lasts + 1))))
+            take = np.clip(ends - seg_k0[picked], 0, take)
+            picked, take = picked[take > 0], take[take > 0]
+            if picked.size == 0:
+                return
+        total = int(take.sum())
         self._grow_out(total)
         a = self._out_len
-        _gather(self._pool_x, self._pool_r, seg_start[picked], cnt, self._out_x, self._out_r, a)
+        _gather(self._pool_x, self._pool_r, seg_start[picked], take, self._out_x, self._out_r,
+                a)
         self._out_len = a + total
         r = seg_rank[picked]
         firsts = np.concatenate(([0], np.flatnonzero(r[1:] != r[:-1]) + 1))
         pslots = seg_slot[picked[firsts]]
-        pcount = np.add.reduceat(cnt, firsts)
+        pcount = np.add.reduceat(take, firsts)
         self._out_pieces.append((self._slots.tids[pslots], seg_k0[picked[firsts]], pcount))
-        keep = seg_rank < 0
-        self._seg = [a_[keep] for a_ in (seg_slot, seg_k0, seg_start, seg_count)]
+        rest = seg_count.copy()                 # what stays buffered of each segment
+        rest[picked] -= take
+        moved = np.zeros(seg_count.size, dtype=np.int64)
+        moved[picked] = take
+        keep = rest > 0
+        self._seg = [seg_slot[keep], (seg_k0 + moved)[keep], (seg_start + moved)[keep],
+                     rest[keep]]
         self._live -= total
-        self._slots.buffered[pslots] = 0
+        self._slots.buffered[pslots] -= pcount
         if not final:            # an early spill: remember how many samples already went out
             self._slots.spilled[pslots] += pcount
         if self._live == 0:
@@ -577,10 +597,7 @@ class TrajectorySet:
                                                          self.rel)
         runfile.reserve(self.g.file, 65536 + data.nbytes)
         if data.size:
-            parts = -(-data.size // _SAMPLE_CHUNK)      # chunks of equal size: no padding
-            ds = self.samples.create_dataset(
-                f"{block:06d}", data=data, chunks=(-(-data.size // parts),), fletcher32=True)
-            ds.attrs["description"] = "bytes of the sample codec's pieces (pieces/)"
+            _new_block(self.samples, block, data)
         starts = np.cumsum(nbytes) - nbytes
         return (parent, sub_k0, sub_count, np.full(parent.size, block, dtype=np.int64), starts,
                 nbytes, orders, rices, qexp)
@@ -667,6 +684,84 @@ class TrajectorySet:
             runfile.flush(self.g.file)
 
 
+def _new_block(samples: h5py.Group, block: int, data: np.ndarray) -> None:
+    """The block ``block`` of ``samples/``: the bytes ``data``, written once, in chunks of at
+    most _SAMPLE_CHUNK bytes, each with a checksum."""
+    parts = -(-data.size // _SAMPLE_CHUNK)              # chunks of equal size: no padding
+    ds = samples.create_dataset(f"{block:06d}", data=data, chunks=(-(-data.size // parts),),
+                                fletcher32=True)
+    ds.attrs["description"] = "bytes of the sample codec's pieces (pieces/)"
+
+
+def copy_attrs(src, dst) -> None:
+    """Every attribute of ``src`` onto ``dst``, with its stored type."""
+    for name in src.attrs:
+        dst.attrs.create(name, src.attrs[name], dtype=src.attrs.get_id(name).dtype)
+
+
+def _table_like(src: h5py.Dataset, parent: h5py.Group, values: np.ndarray) -> None:
+    """A copy of the extendable table ``src`` holding ``values``: its type, chunks, filters
+    and attributes (its creation properties), and the rows given."""
+    shape = (values.shape[0],) + src.shape[1:]
+    space = h5py.h5s.create_simple(shape, tuple(h5py.h5s.UNLIMITED if m is None else m
+                                                for m in src.maxshape))
+    name = src.name.rsplit("/", 1)[-1].encode()
+    ds = h5py.Dataset(h5py.h5d.create(parent.id, name, src.id.get_type(), space,
+                                      dcpl=src.id.get_create_plist()))
+    if values.shape[0]:
+        ds[...] = values
+    copy_attrs(src, ds)
+
+
+def orphan_bytes(g: h5py.Group) -> int:
+    """Bytes of ``samples/`` of the set ``g`` that no live piece (pieces/traj >= 0) holds:
+    orphan pieces (a run stopped before their trajectories were decided) and blocks whose
+    pieces were never indexed."""
+    pc = g["pieces"]
+    live = pc["traj"][...] >= 0
+    held = int(pc["nbytes"][...][live].sum())
+    return sum(int(g["samples"][k].shape[0]) for k in g["samples"]) - held
+
+
+def copy_without_orphans(src: h5py.Group, dst_parent: h5py.Group) -> None:
+    """Copy the trajectory set ``src`` into ``dst_parent`` (same name) without its orphan
+    pieces and the bytes nothing points to (``roa check --repair``): the live pieces' rows
+    in their order, each block that holds only live bytes copied as it is stored, the
+    others rewritten with just the live pieces' bytes (their ``start`` moved), blocks
+    without live pieces left out. The decoded samples of every row are unchanged."""
+    name = src.name.rsplit("/", 1)[-1]
+    g = dst_parent.create_group(name)
+    copy_attrs(src, g)
+    for key in src:
+        if key not in ("pieces", "samples"):
+            src.copy(src[key], g, name=key)
+    pc = src["pieces"]
+    cols = {key: pc[key][...] for key in pc}
+    live = np.flatnonzero(cols["traj"] >= 0)
+    block, start, nbytes = cols["block"][live], cols["start"][live], cols["nbytes"][live]
+    start = start.copy()
+    samples = g.create_group("samples")
+    copy_attrs(src["samples"], samples)
+    for b in np.unique(block):
+        ds = src["samples"][f"{int(b):06d}"]
+        mine = np.flatnonzero(block == b)
+        mine = mine[np.argsort(start[mine], kind="stable")]
+        ends = np.cumsum(nbytes[mine])
+        if np.array_equal(start[mine], ends - nbytes[mine]) and ends[-1] == ds.shape[0]:
+            src["samples"].copy(ds, samples)            # every byte live: as it is stored
+            continue
+        data = ds[...]
+        _new_block(samples, int(b), np.concatenate(
+            [data[a:a + n] for a, n in zip(start[mine], nbytes[mine])]))
+        copy_attrs(ds, samples[f"{int(b):06d}"])
+        start[mine] = ends - nbytes[mine]
+    cols["start"][live] = start
+    pieces = g.create_group("pieces")
+    copy_attrs(pc, pieces)
+    for key in pc:
+        _table_like(pc[key], pieces, cols[key][live])
+
+
 def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":
     """idx with the pending rows appended (the values flush writes to traj/)."""
     names = np.array(VERDICTS, dtype=object)
@@ -680,6 +775,25 @@ def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":
     return StoredIndex(**{k: np.concatenate((getattr(idx, k), v)) for k, v in new.items()})
 
 
+def _break_samples(breaks: np.ndarray, dt: float) -> np.ndarray:
+    """The samples on or just before each breakpoint (sorted): pieces end after them."""
+    return np.unique(np.floor(np.asarray(breaks, dtype=float) / dt + 1e-9).astype(np.int64))
+
+
+def _stretch_starts(breaks: np.ndarray, dt: float) -> np.ndarray:
+    """The first samples of the smooth stretches: 0 and the one after each break sample."""
+    return np.unique(np.concatenate(([0], _break_samples(breaks, dt) + 1)))
+
+
+def _piece_floor(k: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """The last piece boundary <= k of a trajectory's samples as _cut cuts them from 0: the
+    stretch starts (_stretch_starts) and every _PIECE_MAX samples after each."""
+    k = np.asarray(k, dtype=np.int64)
+    most = _PIECE_MAX
+    a = starts[np.searchsorted(starts, k, side="right") - 1]
+    return a + (k - a) // most * most
+
+
 def _cut(counts: np.ndarray, k0s: np.ndarray, breaks: np.ndarray, dt: float):
     """The pieces of ``counts`` samples from k0s (consecutive rows of one array) cut after
     the sample on or just before each breakpoint: (parent, k0, count, first row) of the
@@ -687,7 +801,7 @@ def _cut(counts: np.ndarray, k0s: np.ndarray, breaks: np.ndarray, dt: float):
     counts = np.asarray(counts, dtype=np.int64)
     k0s = np.asarray(k0s, dtype=np.int64)
     rows = np.cumsum(counts) - counts
-    cut = np.unique(np.floor(np.asarray(breaks, dtype=float) / dt + 1e-9).astype(np.int64))
+    cut = _break_samples(breaks, dt)
     if cut.size == 0 or counts.size == 0:
         return _bounded(np.arange(counts.size), k0s, counts, rows)
     lo = np.searchsorted(cut, k0s, side="left")               # first cut >= k0
@@ -701,8 +815,9 @@ def _cut(counts: np.ndarray, k0s: np.ndarray, breaks: np.ndarray, dt: float):
     return _bounded(parent, k0s[parent] + a, b - a, rows[parent] + a)
 
 
-def _bounded(parent, k0, count, rows, most: int = _PIECE_MAX):
-    """The parts (parent, k0, count, first row) cut into parts of at most ``most``."""
+def _bounded(parent, k0, count, rows):
+    """The parts (parent, k0, count, first row) cut into parts of at most _PIECE_MAX."""
+    most = _PIECE_MAX
     parts = np.maximum(-(-count // most), 1)
     if np.all(parts == 1):
         return parent, k0, count, rows

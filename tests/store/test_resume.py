@@ -83,3 +83,44 @@ def test_resume_refuses_another_study_or_nothing_to_resume(tmp_path, scan_ref):
     assert "system section" in r.stderr and "Traceback" not in r.stderr
     r = run_roa([*SWEEP[:3], "18,20", *SWEEP[4:], "-o", out, "--resume"])
     assert r.returncode == 2 and "values" in r.stderr, r.stderr
+
+
+def test_repair_reclaims_orphan_pieces(tmp_path, scan_ref):
+    """A stopped run's pieces of trajectories never decided (written here as a kill leaves
+    them: samples in a block, pieces/ rows with a provisional id) and the blocks that hold
+    them: `roa check --repair` gives their bytes back; every row reads as before."""
+    import json
+
+    import h5py
+
+    from roa_cli.store.check import check_file
+    from roa_cli.store.trajectories import TrajectorySet, orphan_bytes
+
+    scan, _ = scan_ref
+    out = tmp_path / "o.h5"
+    shutil.copy(scan, out)
+    with h5py.File(out, "a") as f:
+        g = f["scan/cos"]
+        ts = TrajectorySet(g, n=2, m=len(g.attrs["params"]), output_step=g.attrs["output_step"])
+        ids = np.array([10 ** 6, 10 ** 6 + 1])
+        ts.expect(ids, np.zeros((2, ts.m)), [1.0, 1.0], [9, 9], [0, 0], [0, 0], [1.0, 1.0])
+        t = np.arange(900) * 0.05
+        x = np.stack([np.column_stack((np.sin(t), np.cos(t)))] * 2)
+        ts.chunk(ids, 0, np.array([900, 900]), x, np.ones((2, 900)))
+        ts._spill(np.arange(ts._slots.tids.size), final=True)     # gathered, no verdict
+        ts.flush()
+        assert orphan_bytes(g) > 0
+    before = check_file(str(out))
+    assert before["ok"]
+    assert before["trajectory_sets"]["/scan/cos"]["orphan_pieces"] > 0
+    res = run_roa(["check", out, "--repair", "--json"])
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)
+    assert rep["repaired"]["bytes_after"] < rep["repaired"]["bytes_before"]
+    after = check_file(str(out))
+    assert after["ok"]
+    for summary in after["trajectory_sets"].values():
+        assert summary["orphan_pieces"] == summary["unreferenced_block_bytes"] == 0
+    with h5py.File(out, "r") as f:
+        assert orphan_bytes(f["scan/cos"]) == 0
+    assert not differences(out, scan)

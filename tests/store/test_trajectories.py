@@ -41,6 +41,7 @@ def test_early_spill_of_long_trajectories(tmp_path, monkeypatch):
     import roa_cli.store.trajectories as T
 
     monkeypatch.setattr(T, "_FLUSH_SAMPLES", 4)
+    monkeypatch.setattr(T, "_PIECE_MAX", 4)          # early spills end on piece boundaries
     with h5py.File(tmp_path / "t.h5", "w") as f:
         ts = TrajectorySet(f.create_group("set"), n=1, m=1, output_step=1.0)
         ids = np.array([0])
@@ -55,6 +56,48 @@ def test_early_spill_of_long_trajectories(tmp_path, monkeypatch):
         assert np.allclose(t, np.arange(15))
         assert np.allclose(x[:, 0], np.repeat(np.arange(5.0), 3))
         assert f["set/traj/n_samples"][0] == 15
+
+
+def _stored_pieces(path, chunks, flush_at, monkeypatch):
+    """One trajectory (x = exp(-t / 40) sin t: a relative quantum that changes from piece to
+    piece) staged in chunks of the given lengths, spilling early at ``flush_at`` samples,
+    pieces of at most 64; returns its pieces' rows and its decoded samples."""
+    import roa_cli.store.trajectories as T
+
+    monkeypatch.setattr(T, "_FLUSH_SAMPLES", flush_at)
+    monkeypatch.setattr(T, "_PIECE_MAX", 64)
+    t = np.arange(sum(chunks)) * 0.1
+    x = (np.exp(-t / 40) * np.sin(t) + 2.0)[:, None]
+    with h5py.File(path, "w") as f:
+        ts = TrajectorySet(f.create_group("set"), n=1, m=1, output_step=0.1, rtol=1e-6,
+                           atol=1e-12, breaks=[0.0, 3.05, 7.0])
+        ids = np.array([0])
+        ts.expect(ids, [[0.0]], [0.0], [0], [0], [0], [0.0])
+        k = 0
+        for c in chunks:
+            ts.chunk(ids, k, np.array([c]), x[None, k:k + c].copy(), np.abs(x[None, k:k + c, 0]))
+            ts.flush()
+            k += c
+        ts.verdicts(ids, ["converged"], np.array([t[-1]]), ["r"], np.array([1]), np.array([0]))
+        ts.flush()
+    with h5py.File(path, "r") as f:
+        pc = f["set/pieces"]
+        live = pc["traj"][...] >= 0
+        rows = sorted(zip(pc["k0"][live], pc["count"][live], map(tuple, pc["qexp"][live]),
+                          map(tuple, pc["order"][live])))
+        return rows, SampleReader(f["set"]).samples(0)
+
+
+def test_pieces_do_not_depend_on_when_buffers_spill(tmp_path, monkeypatch):
+    """Early spills end on the boundaries of the pieces a run without them stores: the same
+    pieces, quanta and decoded samples whatever the chunks and the spill threshold (a
+    resumed run fills its buffers otherwise)."""
+    ref, (t0, x0, r0) = _stored_pieces(tmp_path / "a.h5", [700], 10 ** 6, monkeypatch)
+    assert len({q for _, _, q, _ in ref}) > 1          # the quanta differ between pieces
+    for chunks, flush_at in (([37] * 18 + [34], 50), ([100] * 7, 130), ([1] * 90 + [610], 5)):
+        got, (t, x, r) = _stored_pieces(tmp_path / "b.h5", chunks, flush_at, monkeypatch)
+        assert got == ref
+        assert np.array_equal(x, x0) and np.array_equal(r, r0) and np.array_equal(t, t0)
 
 
 def test_interrupted_round_leaves_no_pieces_for_reused_rows(tmp_path, monkeypatch):
