@@ -139,25 +139,57 @@ def _quantise(x, r, s0, c, qi, Q):
     return ok
 
 
-def _choose_order(Qj, c, cost, A):
+def _clipped(v):
+    """min(|v|, 2^16): a residual's weight in the order's estimate (a jump: few values)."""
+    a = -v if v < 0 else v
+    return a if a < 65536 else 65536
+
+
+def _choose_order(Qj, c, cost, P):
     """The difference order of the fewest estimated bits from the first ORDER_PREFIX values:
     its heads, and log2 of the mean |Delta^d Q| (each counted up to 2^16: a jump's values
-    become exceptions; the sums are of integers below 2^25, exact). A: int64 scratch of
-    ORDER_PREFIX values."""
+    become exceptions; the sums are of integers below 2^25, exact). Level d counts from
+    i = d on; after the first MAX_ORDER values every level in registers, one pass (P:
+    int64 scratch of MAX_ORDER)."""
     top = min(MAX_ORDER, c - 1)
     pre = min(c, ORDER_PREFIX)
-    for i in range(pre):
-        A[i] = Qj[i]
-    for d in range(top + 1):             # A[i] = Delta^d Q[i - d] for i >= d
-        total = 0
-        last = A[d]
-        for i in range(d, pre):
-            cur = A[i]
-            a = -cur if cur < 0 else cur
-            total += a if a < 65536 else 65536
-            A[i] = cur - last
-            last = cur
-        cost[d] = float(total)
+    for d in range(MAX_ORDER + 1):
+        cost[d] = 0.0
+    for d in range(MAX_ORDER):
+        P[d] = 0
+    head = min(MAX_ORDER, pre)
+    for i in range(head):
+        v = Qj[i]
+        for d in range(top + 1):
+            if d > i:
+                break
+            cost[d] += _clipped(v)
+            old = P[d] if d < MAX_ORDER else 0
+            if d < MAX_ORDER:
+                P[d] = v
+            v = v - old
+    p0, p1, p2, p3, p4 = P[0], P[1], P[2], P[3], P[4]
+    s0, s1, s2, s3, s4, s5 = 0, 0, 0, 0, 0, 0
+    for i in range(head, pre):              # (levels above top are not used)
+        v0 = Qj[i]
+        v1 = v0 - p0
+        v2 = v1 - p1
+        v3 = v2 - p2
+        v4 = v3 - p3
+        v5 = v4 - p4
+        p0, p1, p2, p3, p4 = v0, v1, v2, v3, v4
+        s0 += _clipped(v0)
+        s1 += _clipped(v1)
+        s2 += _clipped(v2)
+        s3 += _clipped(v3)
+        s4 += _clipped(v4)
+        s5 += _clipped(v5)
+    cost[0] += s0
+    cost[1] += s1
+    cost[2] += s2
+    cost[3] += s3
+    cost[4] += s4
+    cost[5] += s5
     best = 0
     best_bits = 0.0
     for d in range(top + 1):
@@ -309,7 +341,6 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
     hist_n = np.zeros(66)
     hist_s = np.zeros(66)
     hist_i = np.zeros((8, 66), dtype=np.uint64)
-    scratch = np.zeros(ORDER_PREFIX, dtype=np.int64)
     levels = np.zeros(MAX_ORDER, dtype=np.int64)
     fbuf = np.zeros(1)
     ubuf = fbuf.view(np.uint64)
@@ -326,7 +357,7 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
             low_bytes = 0
             unary_bits = 0
             for j in range(w):
-                best = _choose_order(Q[j], c, cost, scratch)
+                best = _choose_order(Q[j], c, cost, levels)
                 ds[j] = best
                 m = c - best
                 nbit = _residuals(Q[j], c, best, heads[j], U[j], hist_n, hist_s, hist_i, levels)
@@ -409,7 +440,7 @@ def _encode_loop(x, r, starts, counts, q, rel, out, orders, rices, qexp, nbytes,
     return pos
 
 
-_HELPERS = ("_put_be", "_put_le", "_piece_quanta", "_quantise",
+_HELPERS = ("_put_be", "_put_le", "_piece_quanta", "_quantise", "_clipped",
             "_choose_order", "_residuals", "_choose_rice", "_push_bits", "_put_low_bits")
 
 

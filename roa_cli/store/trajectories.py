@@ -319,7 +319,6 @@ class TrajectorySet:
         # pieces gathered and waiting for the write: their samples (in write order) and rows
         self._out_x = np.empty((0, n))
         self._out_r = np.empty(0)
-        self._spare = (np.empty((0, n)), np.empty(0))   # the buffers of the last write
         self._out_len = 0
         self._out_pieces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # tid, k0, count
         # the block write in the background writer (roa_cli.store.writer)
@@ -555,7 +554,7 @@ class TrajectorySet:
         have = self._out_x.shape[0]
         if self._out_len + need <= have:
             return
-        # room for a whole write at once (kept for the next ones): growing by steps copied
+        # room for a whole write at once: growing by steps copied
         # what was gathered so far every time (0.5 s in W2); untouched room costs nothing
         cap = max((5 * (self._out_len + need)) // 4, _WRITE_SAMPLES + need, _POOL_MIN)
         ox, orr = np.empty((cap, self.n)), np.empty(cap)
@@ -571,10 +570,10 @@ class TrajectorySet:
             return False
         k = self._out_len
         self._wait_write()                  # one write at a time
-        # the writer encodes from the gathered buffers themselves; the next pieces go into
-        # those of the write just waited for (free again), so nothing is copied
+        # the writer encodes from the gathered buffers themselves (nothing is copied; they
+        # are freed when it is done); the next pieces go into new ones
         x, r = self._out_x[:k], self._out_r[:k]
-        (self._out_x, self._out_r), self._spare = self._spare, (self._out_x, self._out_r)
+        self._out_x, self._out_r = np.empty((0, self.n)), np.empty(0)
         tids, k0, counts = (np.concatenate(v) for v in zip(*self._out_pieces))
         first = self._next_block
         self._next_block += 1
