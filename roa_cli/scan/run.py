@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -397,6 +398,9 @@ def run_scan(study, path, *, families=None, rays=None, scheme=None, refine=False
     if study.scan is None:
         raise StudyError("the study has no 'scan' section; roa scan needs one",
                          file=study.source_path, key="scan")
+    if resume and not os.path.exists(path):      # (refused before a file is created)
+        raise InputError(f"{path} does not exist: it has no stopped scan to resume; run "
+                         f"without --resume", key="--resume")
     ctx = ScanContext.build(study, families, solver_overrides)
     spec = study.scan
     kind = scheme or spec.scheme

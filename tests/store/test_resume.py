@@ -69,6 +69,10 @@ def test_resume_refuses_another_study_or_nothing_to_resume(tmp_path, scan_ref):
     assert r.returncode == 2 and "no stopped sweep to resume" in r.stderr
     r = run_roa(["secondary", scan, "--resume"])
     assert r.returncode == 2 and "no stopped secondary run to resume" in r.stderr
+    missing = tmp_path / "none.h5"                 # refused, and no file is left behind
+    r = run_roa([*SCAN, "-o", missing, "--resume"])
+    assert r.returncode == 2 and "no stopped scan to resume" in r.stderr
+    assert not missing.exists()
     # a stopped sweep resumed with another study (another damping 'a'): refused, naming the
     # section that differs
     one = [*SWEEP[:3], "20", *SWEEP[4:]]
