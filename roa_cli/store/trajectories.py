@@ -440,6 +440,8 @@ class TrajectorySet:
             self._spill(full)
         if self._live > _BUDGET_SAMPLES:    # many long rows: spill them all
             self._spill(np.flatnonzero(self._slots.buffered > 0))
+            if self._live > 2 * _BUDGET_SAMPLES:   # so many that what they hold back counts
+                self._spill(np.flatnonzero(self._slots.buffered > 0), whole=True)
 
     def verdicts(self, ids, verdicts, t_decided, reasons, steps, rejected):
         ids = [int(t) for t in ids]
@@ -495,13 +497,14 @@ class TrajectorySet:
         self._pool_len = at
         return at
 
-    def _spill(self, slots: np.ndarray, final: bool = False) -> None:
+    def _spill(self, slots: np.ndarray, final: bool = False, whole: bool = False) -> None:
         """One piece per trajectory of ``slots`` (in that order) from its buffered segments;
         ``final``: at the verdict (else an early spill, counted in ``spilled``). An early
         spill ends at the last piece boundary (_piece_floor) its samples reach and keeps
         the rest buffered: pieces are cut where they would be in a run that never spilled
         early, so a piece's quanta (which depend on its samples) do not depend on when the
-        buffers filled (a resumed run's ones fill otherwise)."""
+        buffers filled (a resumed run's ones fill otherwise). ``whole``: every buffered
+        sample all the same (memory first: thousands of rows holding back at once)."""
         slots = np.asarray(slots, dtype=np.int64)
         seg_slot, seg_k0, seg_start, seg_count = self._segments()
         if slots.size == 0 or seg_slot.size == 0:
@@ -514,7 +517,7 @@ class TrajectorySet:
             return
         picked = picked[np.argsort(seg_rank[picked], kind="stable")]
         take = seg_count[picked]
-        if not final:
+        if not (final or whole):
             r = seg_rank[picked]
             lasts = np.append(np.flatnonzero(r[1:] != r[:-1]), r.size - 1)
             ends = _piece_floor(seg_k0[picked[lasts]] + take[lasts], self._piece_starts)
