@@ -43,6 +43,46 @@ def test_kill_9_then_resume_secondary(tmp_path, scan_ref):
     assert info["outcome"] != "finished"
 
 
+def test_kill_9_during_the_tight_verification_then_resume(tmp_path, scan_ref):
+    """Killed as soon as /secondary/verify_tight (simulations at rtol, atol / 10) holds a
+    row: the resumed set's samples are those of a run never stopped (its quanta follow
+    the tightened tolerances in both)."""
+    import os
+    import signal
+    import subprocess
+
+    import h5py
+
+    from roa_cli.store.check import check_file
+    from tests.runfiles import ROA
+
+    scan, _ = scan_ref
+    ref = tmp_path / "ref.h5"
+    shutil.copy(scan, ref)
+    _timed(["secondary", ref, "--quiet"])
+    out = tmp_path / "k.h5"
+    shutil.copy(scan, out)
+    p = subprocess.Popen([ROA, "secondary", str(out), "--quiet"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL,
+                         env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    rows = 0
+    while p.poll() is None and rows == 0:
+        time.sleep(0.05)
+        try:
+            with h5py.File(out, "r", locking=False) as f:
+                ds = f.get("secondary/verify_tight/traj/norm")
+                rows = 0 if ds is None else ds.shape[0]
+        except (OSError, KeyError):       # (read between two flushes)
+            pass
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert rows > 0 and p.returncode == -signal.SIGKILL    # killed in the tight verification
+    assert check_file(str(out))["ok"]
+    res = run_roa(["secondary", out, "--quiet", "--resume"])
+    assert res.returncode == 0, res.stderr
+    assert not differences(out, ref)
+
+
 def test_kill_9_then_resume_a_sweep_and_repair(tmp_path):
     ref = tmp_path / "ref.h5"
     wall = _timed([*SWEEP, "-o", ref])
