@@ -52,6 +52,7 @@ def test_row_minima_combine_pieces_and_take_the_first_minimum(tmp_path, monkeypa
     """A trajectory written in several pieces (early spills), ties resolved to the earliest t,
     a row without samples, and rows that are not asked for."""
     monkeypatch.setattr(trajectories, "_FLUSH_SAMPLES", 4)
+    monkeypatch.setattr(trajectories, "_PIECE_MAX", 4)     # early spills end on piece bounds
     with h5py.File(tmp_path / "set.h5", "w") as f:
         ts = TrajectorySet(f.create_group("s"), 1, 1, 0.5)
         ts.expect([0, 1, 2], [[0.0], [1.0], [2.0]], [1.0, 1.0, 1.0], [0] * 3, [-1] * 3,
