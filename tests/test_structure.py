@@ -20,6 +20,7 @@ EXEMPT = {
     "roa_cli.norms.functions:_golden_replay_loop": "compiled loop",
     "roa_cli.norms.loops:sup_push_loop": "compiled loop",
     "roa_cli.store.codec:_encode_loop": "compiled loop",
+    "roa_cli.store.codec:_residuals": "compiled loop",
     "roa_cli.store.trajectories:_stage_loop": "compiled loop",
     "roa_cli.dde.solve:_chunk_verdicts_loop": "compiled loop",
     "roa_cli.dde.lockstep:_store_lane": "compiled loop",

@@ -34,6 +34,7 @@ import numpy as np
 from roa_cli import __version__
 from roa_cli.errors import (StoreBusyError, StoreDamagedError, StoreError, StoreMismatchError,
                             StoreWriteError)
+from roa_cli.store.blocks import copy_attrs, copy_without_orphans, orphan_bytes
 from roa_cli.store import schema, writer
 
 SCHEMA_VERSION = "roa-run/3"
@@ -459,9 +460,8 @@ def replace_group(parent: h5py.Group, name: str) -> h5py.Group:
 
 def _copy_members(src: h5py.Group, dst: h5py.Group) -> None:
     """Every member of ``src`` into ``dst`` by HDF5's object copy, except trajectory sets
-    with orphan samples (roa_cli.store.trajectories.copy_without_orphans) and the groups
+    with orphan samples (roa_cli.store.blocks.copy_without_orphans) and the groups
     that hold them (copied member by member)."""
-    from roa_cli.store.trajectories import copy_attrs, copy_without_orphans, orphan_bytes
 
     waste: set[str] = set()
 

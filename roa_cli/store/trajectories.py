@@ -33,6 +33,7 @@ from roa_cli.errors import StoreWriteError
 from roa_cli.jit import jitted
 from roa_cli.store import codec, writer
 from roa_cli.store import runfile
+from roa_cli.store.blocks import new_block
 from roa_cli.store.runfile import TEXT
 
 CODES = {name: i for i, name in enumerate(VERDICTS)}
@@ -41,7 +42,6 @@ _PIECE_KEYS = ("pt", "pk0", "pcount", "pblock", "pstart", "pnbytes", "porder", "
                "pqexp")
 _PIECE_MAX = 4096                 # samples per stored piece at most (each its own quanta)
 _CHUNK = 4096
-_SAMPLE_CHUNK = 1 << 18           # bytes per chunk of a sample block (each with a checksum)
 _FLUSH_SAMPLES = 1 << 15          # per trajectory buffer before a piece is written early
 _BUDGET_SAMPLES = 1 << 22         # all trajectories' buffers together (about 100 MB for n = 2)
 _WRITE_SAMPLES = 1 << 18          # pieces collected before one block write (encoded)
@@ -599,7 +599,7 @@ class TrajectorySet:
                                                          self.rel)
         runfile.reserve(self.g.file, 65536 + data.nbytes)
         if data.size:
-            _new_block(self.samples, block, data)
+            new_block(self.samples, block, data)
         starts = np.cumsum(nbytes) - nbytes
         return (parent, sub_k0, sub_count, np.full(parent.size, block, dtype=np.int64), starts,
                 nbytes, orders, rices, qexp)
@@ -684,84 +684,6 @@ class TrajectorySet:
                 self._provisional = [q for q in self._provisional if q[0] not in fixed]
         if durable:
             runfile.flush(self.g.file)
-
-
-def _new_block(samples: h5py.Group, block: int, data: np.ndarray) -> None:
-    """The block ``block`` of ``samples/``: the bytes ``data``, written once, in chunks of at
-    most _SAMPLE_CHUNK bytes, each with a checksum."""
-    parts = -(-data.size // _SAMPLE_CHUNK)              # chunks of equal size: no padding
-    ds = samples.create_dataset(f"{block:06d}", data=data, chunks=(-(-data.size // parts),),
-                                fletcher32=True)
-    ds.attrs["description"] = "bytes of the sample codec's pieces (pieces/)"
-
-
-def copy_attrs(src, dst) -> None:
-    """Every attribute of ``src`` onto ``dst``, with its stored type."""
-    for name in src.attrs:
-        dst.attrs.create(name, src.attrs[name], dtype=src.attrs.get_id(name).dtype)
-
-
-def _table_like(src: h5py.Dataset, parent: h5py.Group, values: np.ndarray) -> None:
-    """A copy of the extendable table ``src`` holding ``values``: its type, chunks, filters
-    and attributes (its creation properties), and the rows given."""
-    shape = (values.shape[0],) + src.shape[1:]
-    space = h5py.h5s.create_simple(shape, tuple(h5py.h5s.UNLIMITED if m is None else m
-                                                for m in src.maxshape))
-    name = src.name.rsplit("/", 1)[-1].encode()
-    ds = h5py.Dataset(h5py.h5d.create(parent.id, name, src.id.get_type(), space,
-                                      dcpl=src.id.get_create_plist()))
-    if values.shape[0]:
-        ds[...] = values
-    copy_attrs(src, ds)
-
-
-def orphan_bytes(g: h5py.Group) -> int:
-    """Bytes of ``samples/`` of the set ``g`` that no live piece (pieces/traj >= 0) holds:
-    orphan pieces (a run stopped before their trajectories were decided) and blocks whose
-    pieces were never indexed."""
-    pc = g["pieces"]
-    live = pc["traj"][...] >= 0
-    held = int(pc["nbytes"][...][live].sum())
-    return sum(int(g["samples"][k].shape[0]) for k in g["samples"]) - held
-
-
-def copy_without_orphans(src: h5py.Group, dst_parent: h5py.Group) -> None:
-    """Copy the trajectory set ``src`` into ``dst_parent`` (same name) without its orphan
-    pieces and the bytes nothing points to (``roa check --repair``): the live pieces' rows
-    in their order, each block that holds only live bytes copied as it is stored, the
-    others rewritten with just the live pieces' bytes (their ``start`` moved), blocks
-    without live pieces left out. The decoded samples of every row are unchanged."""
-    name = src.name.rsplit("/", 1)[-1]
-    g = dst_parent.create_group(name)
-    copy_attrs(src, g)
-    for key in src:
-        if key not in ("pieces", "samples"):
-            src.copy(src[key], g, name=key)
-    pc = src["pieces"]
-    cols = {key: pc[key][...] for key in pc}
-    live = np.flatnonzero(cols["traj"] >= 0)
-    block, start, nbytes = cols["block"][live], cols["start"][live], cols["nbytes"][live]
-    start = start.copy()
-    samples = g.create_group("samples")
-    copy_attrs(src["samples"], samples)
-    for b in np.unique(block):
-        ds = src["samples"][f"{int(b):06d}"]
-        mine = np.flatnonzero(block == b)
-        mine = mine[np.argsort(start[mine], kind="stable")]
-        ends = np.cumsum(nbytes[mine])
-        if np.array_equal(start[mine], ends - nbytes[mine]) and ends[-1] == ds.shape[0]:
-            src["samples"].copy(ds, samples)            # every byte live: as it is stored
-            continue
-        data = ds[...]
-        _new_block(samples, int(b), np.concatenate(
-            [data[a:a + n] for a, n in zip(start[mine], nbytes[mine])]))
-        copy_attrs(ds, samples[f"{int(b):06d}"])
-        start[mine] = ends - nbytes[mine]
-    cols["start"][live] = start
-    pieces = g.create_group("pieces")
-    copy_attrs(pc, pieces)
-    for key in pc:
-        _table_like(pc[key], pieces, cols[key][live])
 
 
 def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":

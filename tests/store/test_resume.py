@@ -138,7 +138,8 @@ def test_repair_reclaims_orphan_pieces(tmp_path, scan_ref):
     import h5py
 
     from roa_cli.store.check import check_file
-    from roa_cli.store.trajectories import TrajectorySet, orphan_bytes
+    from roa_cli.store.blocks import orphan_bytes
+    from roa_cli.store.trajectories import TrajectorySet
 
     scan, _ = scan_ref
     out = tmp_path / "o.h5"
