@@ -35,6 +35,7 @@ import yaml
 from roa_cli.errors import InputError, StudyError
 from roa_cli.store import runfile
 from roa_cli.store.runfile import TEXT, open_run, replace_group
+from roa_cli.store.schema import array_dataset, text_dataset
 
 log = logging.getLogger(__name__)
 
@@ -275,11 +276,9 @@ def _write_group(f: h5py.File, res: SweepResult, params: dict[str, int],
 
     def ds(parent, name, data, dtype, desc, unit):
         if dtype == TEXT:
-            d = parent.create_dataset(name, shape=(len(data),), dtype=TEXT)
-            if len(data):
-                d[...] = data
+            d = text_dataset(parent, name, data)
         else:
-            d = parent.create_dataset(name, data=np.asarray(data, dtype=dtype))
+            d = array_dataset(parent, name, np.asarray(data, dtype=dtype))
         d.attrs["description"] = desc
         d.attrs["unit"] = unit
         return d

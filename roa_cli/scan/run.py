@@ -25,6 +25,7 @@ from roa_cli.scan import scheme as schemes
 from roa_cli.scan.bounds import FamilyBound, counted_verdicts, family_bound, overall
 from roa_cli.store import runfile
 from roa_cli.store.runfile import open_run
+from roa_cli.store.schema import array_dataset
 from roa_cli.store.trajectories import TrajectorySet
 
 log = logging.getLogger(__name__)
@@ -316,14 +317,14 @@ class Scanner:
                 del g[name]
             rg = g.create_group(name)
             rg.attrs["label"] = label
-            rg.create_dataset("direction", data=np.array([r["direction"] for r in mine]))
-            rg.create_dataset("ray", data=np.array([r["ray"] for r in mine]))
-            lo = rg.create_dataset("last_convergent", data=np.array([r["lo"] for r in mine]))
-            hi = rg.create_dataset("first_nonconvergent", data=np.array([r["hi"] for r in mine]))
+            array_dataset(rg, "direction", np.array([r["direction"] for r in mine]))
+            array_dataset(rg, "ray", np.array([r["ray"] for r in mine]))
+            lo = array_dataset(rg, "last_convergent", np.array([r["lo"] for r in mine]))
+            hi = array_dataset(rg, "first_nonconvergent", np.array([r["hi"] for r in mine]))
             lo.attrs["unit"] = hi.attrs["unit"] = "modulus |p| along the ray"
             hi.attrs["description"] = "NaN: convergent up to radius[1]"
             if self.domain is not None:
-                ex = rg.create_dataset("domain_exit", data=np.array([r["exit"] for r in mine]))
+                ex = array_dataset(rg, "domain_exit", np.array([r["exit"] for r in mine]))
                 ex.attrs["description"] = ("the last modulus inside system.domain before the "
                                            "ray leaves it; NaN: it does not")
 

@@ -11,6 +11,7 @@ import numpy as np
 from roa_cli.dde.initial import HistoryTable
 from roa_cli.secondary.results import Candidate, FamilyResult, SecondaryResult
 from roa_cli.store.runfile import TEXT, replace_group
+from roa_cli.store.schema import CHECKSUM, text_dataset
 
 
 def text_or(v) -> str:
@@ -23,13 +24,13 @@ def nan_or(v) -> float:
 
 def write_table(g: h5py.Group, table: HistoryTable, doc: str) -> None:
     g.attrs["description"] = doc
-    th = g.create_dataset("theta", data=table.theta)
+    th = g.create_dataset("theta", data=table.theta, **CHECKSUM)
     th.attrs["description"] = "nodes in [-tau_max, 0]; a repeated node is a jump (left value first)"
-    g.create_dataset("values", data=table.values[0]).attrs["description"] = \
+    g.create_dataset("values", data=table.values[0], **CHECKSUM).attrs["description"] = \
         "phi at the nodes (J, n)"
-    g.create_dataset("slopes", data=table.slopes[0]).attrs["description"] = \
+    g.create_dataset("slopes", data=table.slopes[0], **CHECKSUM).attrs["description"] = \
         "d phi / d theta at the nodes (J, n), cubic Hermite between nodes"
-    g.create_dataset("breaks", data=table.breaks).attrs["description"] = \
+    g.create_dataset("breaks", data=table.breaks, **CHECKSUM).attrs["description"] = \
         "theta where phi or a derivative may be discontinuous"
 
 
@@ -67,11 +68,9 @@ def write_candidates(g: h5py.Group, cands: list[Candidate]) -> None:
     }
     for name, (data, dtype, doc) in cols.items():
         if dtype is TEXT:
-            ds = cg.create_dataset(name, shape=(C,), dtype=TEXT)
-            if C:
-                ds[...] = data
+            ds = text_dataset(cg, name, data)
         else:
-            ds = cg.create_dataset(name, data=data)
+            ds = cg.create_dataset(name, data=data, **CHECKSUM)
         ds.attrs["description"] = doc
     for j, c in enumerate(cands):
         write_table(cg.create_group(f"c{j}"), c.segment.table,
@@ -108,8 +107,8 @@ def write_best(g: h5py.Group, best: Optional[Candidate], curve) -> None:
     if curve is not None:
         cg = g.create_group("curve")
         cg.attrs["description"] = "t -> ||x_t||_X of the source trajectory (fig:Secondary)"
-        cg.create_dataset("t", data=curve[0], compression="gzip").attrs["unit"] = "time"
-        cg.create_dataset("r", data=curve[1], compression="gzip").attrs["unit"] = "norm"
+        cg.create_dataset("t", data=curve[0], compression="gzip", **CHECKSUM).attrs["unit"] = "time"
+        cg.create_dataset("r", data=curve[1], compression="gzip", **CHECKSUM).attrs["unit"] = "norm"
 
 
 def write_family(parent: h5py.Group, fr: FamilyResult, rows, r_min, k_min, dt) -> None:
@@ -121,10 +120,11 @@ def write_family(parent: h5py.Group, fr: FamilyResult, rows, r_min, k_min, dt) -
     write_best(g, fr.best, fr.curve)
     rg = g.create_group("rows")
     rg.attrs["description"] = "per counted trajectory: min_k r(t_k) and its first arg-min"
-    rg.create_dataset("row", data=np.asarray(rows, dtype=np.int64))
-    rg.create_dataset("r_min", data=np.asarray(r_min, dtype=float)).attrs["unit"] = "norm"
+    rg.create_dataset("row", data=np.asarray(rows, dtype=np.int64), **CHECKSUM)
+    rg.create_dataset("r_min", data=np.asarray(r_min, dtype=float),
+                      **CHECKSUM).attrs["unit"] = "norm"
     tm = np.where(np.asarray(k_min) >= 0, np.asarray(k_min) * dt, np.nan)
-    rg.create_dataset("t_min", data=tm).attrs["unit"] = "time"
+    rg.create_dataset("t_min", data=tm, **CHECKSUM).attrs["unit"] = "time"
     write_candidates(g, fr.candidates)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from roa_cli.errors import StoreError
 from roa_cli.store.runfile import TEXT, replace_group
+from roa_cli.store.schema import CHECKSUM, text_dataset
 
 GROUP = "bifurcation"
 LAYOUT = "roa-bifurcation/1"
@@ -24,7 +25,7 @@ _DIRECTION = {"destabilizing": 1, "stabilizing": -1}
 
 
 def _ds(g: h5py.Group, name: str, data, description: str, units: str, **attrs) -> h5py.Dataset:
-    d = g.create_dataset(name, data=data)
+    d = g.create_dataset(name, data=data, **CHECKSUM)
     d.attrs["description"] = description
     d.attrs["unit"] = units
     for k, v in attrs.items():
@@ -44,7 +45,6 @@ def _roots_array(rows: list[np.ndarray], width: int) -> np.ndarray:
 def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     """Write a :class:`roa_cli.bifurcation.analysis.BifurcationResult` into ``f/bifurcation``."""
     p = result.parameter
-    punits = f"units of the parameter {p}"
     n = len(result.states)
     g = replace_group(f, GROUP)
     g.attrs["layout"] = LAYOUT
@@ -64,6 +64,19 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     g.attrs["seconds"] = float(result.seconds)
     g.attrs["notes"] = "; ".join(result.notes)
 
+    _write_branch(g, result, n)
+    _write_hopf(g, result, n)
+    _write_real_crossings(g, result)
+    _write_equilibria(g, result, n)
+    if getattr(result, "orbits", None) is not None:      # part 2: the periodic orbits
+        write_orbits(g, result.orbits, n)
+    return g
+
+
+def _write_branch(g: h5py.Group, result, n: int) -> None:
+    """``g/branch``: the equilibrium of interest along the parameter."""
+    p = result.parameter
+    punits = f"units of the parameter {p}"
     br = result.branch
     b = g.create_group("branch")
     b.attrs["description"] = ("the equilibrium of interest along the parameter, from the "
@@ -87,6 +100,11 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(b, "degree", np.array([pt.roots.degree for pt in pts], dtype=np.int32),
         "Chebyshev degree N of the generator discretisation (0: an ODE, roots exact)", "1")
 
+
+def _write_hopf(g: h5py.Group, result, n: int) -> None:
+    """``g/hopf``: the Hopf points."""
+    p = result.parameter
+    punits = f"units of the parameter {p}"
     h = g.create_group("hopf")
     h.attrs["description"] = ("Hopf points: Delta(i omega; p) v = 0 refined by Newton; "
                               "direction +1 destabilizing (d Re lambda/dp > 0), -1 stabilizing")
@@ -106,10 +124,13 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(h, "vector", vec, "null vector v of Delta(i omega; p), (points, states, [re, im])", "1")
     _ds(h, "multiplicity", np.array([x.multiplicity for x in hp], dtype=np.int32),
         "pairs of roots crossing at this point (2: a double Hopf point)", "1")
-    h.create_dataset("method", data=[x.method for x in hp], shape=(len(hp),), dtype=TEXT)
-    h["method"].attrs["description"] = "newton, or bisection where Newton failed"
-    h["method"].attrs["unit"] = ""
+    _text(h, "method", [x.method for x in hp], "newton, or bisection where Newton failed")
 
+
+def _write_real_crossings(g: h5py.Group, result) -> None:
+    """``g/real_crossings``: real roots through 0."""
+    p = result.parameter
+    punits = f"units of the parameter {p}"
     rc = g.create_group("real_crossings")
     rc.attrs["description"] = "a real root through 0 (fold or branch point of equilibria)"
     rx = result.real_crossings
@@ -119,6 +140,10 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(rc, "d_lambda_dp", np.array([x.d_lambda_dp for x in rx], dtype=float),
         f"d lambda / d {p}", f"1/time per unit of {p}")
 
+
+def _write_equilibria(g: h5py.Group, result, n: int) -> None:
+    """``g/equilibria``: every equilibrium found in the box at the target."""
+    p = result.parameter
     e = g.create_group("equilibria")
     e.attrs["description"] = (f"every equilibrium found in the box at {p} = {result.target:g} "
                               f"by multi-start Newton ({result.starts} starts), sorted by "
@@ -161,9 +186,8 @@ def write_bifurcation(f: h5py.File, result) -> h5py.Group:
     _ds(e, "rightmost", _roots_array([r.rightmost for r in eq], width),
         "rightmost characteristic roots, largest real part first, (equilibria, roots, "
         "[re, im]); NaN padding", "1/time")
-    if getattr(result, "orbits", None) is not None:      # part 2: the periodic orbits
-        write_orbits(g, result.orbits, n)
-    return g
+
+
 
 
 def _roots_list(a: np.ndarray) -> list[list[float]]:
@@ -208,8 +232,7 @@ TARGET_MULTIPLIERS = 16
 
 def _text(g: h5py.Group, name: str, items, description: str) -> None:
     items = [str(x) for x in items]
-    g.create_dataset(name, data=items, shape=(len(items),), dtype=TEXT)
-    g[name].attrs["description"] = description
+    text_dataset(g, name, items).attrs["description"] = description
     g[name].attrs["unit"] = ""
 
 
@@ -219,13 +242,11 @@ def _mult_array(rows, width: int) -> np.ndarray:
 
 def write_orbits(g: h5py.Group, orbits, n: int) -> h5py.Group:
     """Write an :class:`roa_cli.bifurcation.orbits.OrbitsResult` into ``g/orbits``."""
-    p = orbits.parameter
-    punits = f"units of the parameter {p}"
     o = g.create_group("orbits")
     o.attrs["description"] = ("sec:BifApproach part 2: branches of periodic orbits from every "
                               "Hopf point (collocation, eq:BVP), Floquet multipliers, and the "
                               "orbits at the target with min_t ||x_t - x_e||_X")
-    o.attrs["parameter"] = p
+    o.attrs["parameter"] = orbits.parameter
     o.attrs["target"] = float(orbits.target)
     r = orbits.R_hat_LC
     o.attrs["R_hat_LC"] = math.nan if r is None else float(r)
@@ -241,74 +262,89 @@ def write_orbits(g: h5py.Group, orbits, n: int) -> h5py.Group:
 
     bs = o.create_group("branches")
     bs.attrs["description"] = "one group per Hopf point (its index in /bifurcation/hopf)"
-    S = BRANCH_PROFILE_SAMPLES
     for br, curve, em in zip(orbits.branches, orbits.curves, orbits.emergence):
-        b = bs.create_group(str(br.index))
-        b.attrs["hopf_value"] = br.hopf_value
-        b.attrs["hopf_omega"] = br.hopf_omega
-        b.attrs["hopf_direction"] = br.hopf_direction
-        b.attrs["criticality"] = br.criticality
-        b.attrs["emerges"] = int(br.emerges)
-        b.attrs["emergence_consistent"] = -1 if em.get("consistent") is None \
-            else int(bool(em["consistent"]))
-        b.attrs["end"] = br.end
-        b.attrs["end_kind"] = br.end_kind
-        b.attrs["end_hopf"] = -1 if br.end_hopf is None else int(br.end_hopf)
-        b.attrs["rejected_steps"] = int(br.rejected)
-        b.attrs["newton_steps"] = int(br.newton_steps)
-        b.attrs["seconds"] = float(br.seconds)
-        pts = br.points
-        P = len(pts)
-        _ds(b, "parameter", np.array([pt.parameter for pt in pts], dtype=float),
-            f"value of {p} at the branch points, in continuation order (the first is the "
-            f"Hopf point)", punits)
-        _ds(b, "period", np.array([pt.period for pt in pts], dtype=float), "period T", "time")
-        _ds(b, "amplitude", np.array([pt.amplitude for pt in pts], dtype=float),
-            "max over the orbit of ||x(t) - mean x||_2", "state units")
-        _ds(b, "min_norm", np.asarray(curve["min_norm"], dtype=float),
-            f"min over t of ||x_t - x_e|| in the study's norm ({orbits.norm_space}): "
-            f"R_hat_LC along the branch (fig:limit_cycles_norms)", "state units")
-        _ds(b, "min_norm_pc", np.asarray(curve["min_norm_pc"], dtype=float),
-            "the same in PC (uniform norm), sampled windows (figure accuracy); NaN if not "
-            "computed", "state units")
-        _ds(b, "unstable", np.array([-1 if pt.unstable is None else pt.unstable for pt in pts],
-                                    dtype=np.int32),
-            "Floquet multipliers with |mu| > 1, the trivial one excluded (-1: not computed)",
-            "1")
-        _ds(b, "trivial_error", np.array([math.nan if pt.multipliers is None else
-                                          pt.multipliers.trivial_error for pt in pts]),
-            "|mu_trivial - 1|: accuracy of the discretised monodromy operator", "1")
-        _ds(b, "multipliers", _mult_array([None if pt.multipliers is None else
-                                           pt.multipliers.leading(BRANCH_MULTIPLIERS)
-                                           for pt in pts], BRANCH_MULTIPLIERS),
-            f"the {BRANCH_MULTIPLIERS} largest nontrivial Floquet multipliers, (points, "
-            f"multipliers, [re, im]); NaN padding", "1")
-        _ds(b, "arclength", np.array([pt.arclength for pt in pts], dtype=float),
-            "pseudo-arclength from the Hopf point (int |z|^2 ds + T^2 + p^2 metric)", "1")
-        _ds(b, "degenerate", np.array([pt.degenerate for pt in pts], dtype=np.uint8),
-            "1 for the Hopf point itself (amplitude 0)", "1")
-        _ds(b, "error_estimate", np.array([pt.error_estimate for pt in pts], dtype=float),
-            "estimated largest local collocation error (error monitor)", "state units")
-        prof = np.zeros((P, S, n))
-        for i, pt in enumerate(pts):
-            prof[i] = pt.profile.samples(S)
-        _ds(b, "profiles", prof, f"x(s T) at s = k / {S}, (points, phases, states)",
-            "state units")
-        sp = b.create_group("special_points")
-        sp.attrs["description"] = ("folds, period doublings, torus and branch points between "
-                                   "points index and index + 1")
-        spec = br.specials
-        _text(sp, "kind", [x.kind for x in spec], "fold | period_doubling | torus | "
-              "branch_point")
-        _ds(sp, "index", np.array([x.index for x in spec], dtype=np.int32),
-            "between branch points index and index + 1", "1")
-        _ds(sp, "parameter", np.array([x.parameter for x in spec], dtype=float),
-            f"interpolated value of {p}", punits)
-        _ds(sp, "period", np.array([x.period for x in spec], dtype=float), "period", "time")
-        _ds(sp, "multiplier", _mult_array([np.array([] if x.multiplier is None else
-                                                    [x.multiplier]) for x in spec], 1)
-            .reshape(len(spec), 2), "the multiplier at the crossing (NaN for a fold)", "1")
+        _write_orbit_branch(bs, br, curve, em, orbits, n)
+    _write_target(o, orbits, n)
+    return o
 
+
+def _write_orbit_branch(bs: h5py.Group, br, curve: dict, em: dict, orbits, n: int) -> None:
+    """``bs/<Hopf index>``: one branch of periodic orbits with its norm curve."""
+    p = orbits.parameter
+    punits = f"units of the parameter {p}"
+    S = BRANCH_PROFILE_SAMPLES
+    b = bs.create_group(str(br.index))
+    b.attrs["hopf_value"] = br.hopf_value
+    b.attrs["hopf_omega"] = br.hopf_omega
+    b.attrs["hopf_direction"] = br.hopf_direction
+    b.attrs["criticality"] = br.criticality
+    b.attrs["emerges"] = int(br.emerges)
+    b.attrs["emergence_consistent"] = -1 if em.get("consistent") is None \
+        else int(bool(em["consistent"]))
+    b.attrs["end"] = br.end
+    b.attrs["end_kind"] = br.end_kind
+    b.attrs["end_hopf"] = -1 if br.end_hopf is None else int(br.end_hopf)
+    b.attrs["rejected_steps"] = int(br.rejected)
+    b.attrs["newton_steps"] = int(br.newton_steps)
+    b.attrs["seconds"] = float(br.seconds)
+    pts = br.points
+    P = len(pts)
+    _ds(b, "parameter", np.array([pt.parameter for pt in pts], dtype=float),
+        f"value of {p} at the branch points, in continuation order (the first is the "
+        f"Hopf point)", punits)
+    _ds(b, "period", np.array([pt.period for pt in pts], dtype=float), "period T", "time")
+    _ds(b, "amplitude", np.array([pt.amplitude for pt in pts], dtype=float),
+        "max over the orbit of ||x(t) - mean x||_2", "state units")
+    _ds(b, "min_norm", np.asarray(curve["min_norm"], dtype=float),
+        f"min over t of ||x_t - x_e|| in the study's norm ({orbits.norm_space}): "
+        f"R_hat_LC along the branch (fig:limit_cycles_norms)", "state units")
+    _ds(b, "min_norm_pc", np.asarray(curve["min_norm_pc"], dtype=float),
+        "the same in PC (uniform norm), sampled windows (figure accuracy); NaN if not "
+        "computed", "state units")
+    _ds(b, "unstable", np.array([-1 if pt.unstable is None else pt.unstable for pt in pts],
+                                dtype=np.int32),
+        "Floquet multipliers with |mu| > 1, the trivial one excluded (-1: not computed)",
+        "1")
+    _ds(b, "trivial_error", np.array([math.nan if pt.multipliers is None else
+                                      pt.multipliers.trivial_error for pt in pts]),
+        "|mu_trivial - 1|: accuracy of the discretised monodromy operator", "1")
+    _ds(b, "multipliers", _mult_array([None if pt.multipliers is None else
+                                       pt.multipliers.leading(BRANCH_MULTIPLIERS)
+                                       for pt in pts], BRANCH_MULTIPLIERS),
+        f"the {BRANCH_MULTIPLIERS} largest nontrivial Floquet multipliers, (points, "
+        f"multipliers, [re, im]); NaN padding", "1")
+    _ds(b, "arclength", np.array([pt.arclength for pt in pts], dtype=float),
+        "pseudo-arclength from the Hopf point (int |z|^2 ds + T^2 + p^2 metric)", "1")
+    _ds(b, "degenerate", np.array([pt.degenerate for pt in pts], dtype=np.uint8),
+        "1 for the Hopf point itself (amplitude 0)", "1")
+    _ds(b, "error_estimate", np.array([pt.error_estimate for pt in pts], dtype=float),
+        "estimated largest local collocation error (error monitor)", "state units")
+    prof = np.zeros((P, S, n))
+    for i, pt in enumerate(pts):
+        prof[i] = pt.profile.samples(S)
+    _ds(b, "profiles", prof, f"x(s T) at s = k / {S}, (points, phases, states)",
+        "state units")
+    sp = b.create_group("special_points")
+    sp.attrs["description"] = ("folds, period doublings, torus and branch points between "
+                               "points index and index + 1")
+    spec = br.specials
+    _text(sp, "kind", [x.kind for x in spec], "fold | period_doubling | torus | "
+          "branch_point")
+    _ds(sp, "index", np.array([x.index for x in spec], dtype=np.int32),
+        "between branch points index and index + 1", "1")
+    _ds(sp, "parameter", np.array([x.parameter for x in spec], dtype=float),
+        f"interpolated value of {p}", punits)
+    _ds(sp, "period", np.array([x.period for x in spec], dtype=float), "period", "time")
+    _ds(sp, "multiplier", _mult_array([np.array([] if x.multiplier is None else
+                                                [x.multiplier]) for x in spec], 1)
+        .reshape(len(spec), 2), "the multiplier at the crossing (NaN for a fold)", "1")
+
+
+
+def _write_target(o: h5py.Group, orbits, n: int) -> None:
+    """``o/target``: the orbits at the target, re-solved on the finest mesh."""
+    p = orbits.parameter
+    punits = f"units of the parameter {p}"
     t = o.create_group("target")
     t.attrs["description"] = (f"every periodic orbit found at {p} = {orbits.target:g}, "
                               "re-solved on the finest refined mesh")
@@ -369,7 +405,6 @@ def write_orbits(g: h5py.Group, orbits, n: int) -> h5py.Group:
         "largest |mu| of the nontrivial multipliers", "1")
     _ds(t, "shift_matches", np.array([len(x.shift_checks) for x in at], dtype=np.int32),
         "how often the orbit was found again on a branch at target - j T", "1")
-    return o
 
 
 def read_orbits(f: h5py.File) -> dict | None:
@@ -456,10 +491,11 @@ def save_branch(g: h5py.Group, br, curve: dict | None, state: dict | None = None
         "error_estimate": [pt.error_estimate for pt in pts],
     }
     for k, v in cols.items():
-        b.create_dataset(k, data=np.asarray(v))
+        b.create_dataset(k, data=np.asarray(v), **CHECKSUM)
     for k in ("parameter", "min_norm", "min_norm_pc"):
         if curve is not None:
-            b.create_dataset(f"curve_{k}", data=np.asarray(curve[k], dtype=float))
+            b.create_dataset(f"curve_{k}", data=np.asarray(curve[k], dtype=float),
+                             **CHECKSUM)
 
 
 def load_branch(g: h5py.Group, index: int, partial: bool = False):

@@ -18,7 +18,8 @@ from typing import Optional
 import h5py
 import numpy as np
 
-from roa_cli.store.runfile import TEXT, replace_group
+from roa_cli.store.runfile import replace_group
+from roa_cli.store.schema import CHECKSUM, text_dataset
 
 GROUP = "lower"
 LAYOUT = "roa-lower/1"
@@ -44,10 +45,11 @@ def write_lower(f: h5py.File, result) -> h5py.Group:
         for k in _ESTIMATE_ATTRS:
             s.attrs[k] = float(getattr(est, k))
         for k in ("W0", "W1", "W2"):
-            s.create_dataset(k, data=np.asarray(getattr(est.weights, k), dtype=float))
-        s.create_dataset("U0", data=np.asarray(est.constants.U0, dtype=float))
-        s.create_dataset("gamma", data=np.asarray(est.gamma, dtype=float))
-    g.create_dataset("result", data=json.dumps(result.to_json(), default=float), dtype=TEXT)
+            s.create_dataset(k, data=np.asarray(getattr(est.weights, k), dtype=float),
+                             **CHECKSUM)
+        s.create_dataset("U0", data=np.asarray(est.constants.U0, dtype=float), **CHECKSUM)
+        s.create_dataset("gamma", data=np.asarray(est.gamma, dtype=float), **CHECKSUM)
+    text_dataset(g, "result", json.dumps(result.to_json(), default=float))
     return g
 
 

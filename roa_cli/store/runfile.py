@@ -36,7 +36,7 @@ from roa_cli.errors import (StoreBusyError, StoreDamagedError, StoreError, Store
                             StoreWriteError)
 from roa_cli.store import schema, writer
 
-SCHEMA_VERSION = "roa-run/3"
+SCHEMA_VERSION = "roa-run/4"
 
 #: files left open after a failed write (see open_run); the CLI exits without closing them
 _ABANDONED: list = []
@@ -174,7 +174,7 @@ def _store_study(f: h5py.File, study) -> None:
     for name, data in (("source", source), ("resolved", resolved)):
         if name in g:
             del g[name]
-        g.create_dataset(name, data=data, dtype=TEXT)
+        schema.text_dataset(g, name, data)
     g.attrs["source_path"] = str(study.source_path or "")
 
 
@@ -284,7 +284,7 @@ def open_run(path: str | os.PathLike, study, mode: str = "a",
         except OSError as exc:
             raise _open_error(path, exc) from None
         if not fresh:
-            check_schema(f, path)
+            check_schema(f, path, write=True)
             schema.validate(f, path)    # before anything is written to it
             conflicts = study_conflicts(f, study, replaces)
             if conflicts:
@@ -404,8 +404,9 @@ def read_run(path: str | os.PathLike, validate: bool = True) -> Iterator[h5py.Fi
         f.close()
 
 
-def check_schema(f: h5py.File, path: str) -> None:
-    """The root attribute ``schema`` names this layout, else StoreDamagedError (exit 2)."""
+def check_schema(f: h5py.File, path: str, write: bool = False) -> None:
+    """The root attribute ``schema`` names this layout (or, to read, one of
+    schema.UNCHECKED: the same layout without checksums), else StoreDamagedError (exit 2)."""
     try:
         found = f.attrs.get("schema")
     except Exception as exc:                                 # noqa: BLE001 - h5py's reason
@@ -413,11 +414,19 @@ def check_schema(f: h5py.File, path: str) -> None:
     if found is None:
         raise StoreDamagedError("an HDF5 file but not a roa run file (no 'schema' "
                                 "attribute)", file=path, where="/")
+    if schema._is_text(found) and str(found) in schema.UNCHECKED:
+        if not write:
+            return
+        raise StoreDamagedError(f"its schema is {str(found)!r}, written without the checksums "
+                                f"of {SCHEMA_VERSION}: this roa reads it but does not add to "
+                                f"it; write into a new -o file (or read it with the roa "
+                                f"version that wrote it, {f.attrs.get('roa_version', '?')!s})",
+                                file=path, where="/")
     if not schema._is_text(found) or str(found) != SCHEMA_VERSION:
         shown = repr(str(found)) if schema._is_text(found) else schema._describe(found)
         raise StoreDamagedError(f"its schema is {shown}; this roa reads "
-                                f"{SCHEMA_VERSION} (roa-run/1 stored raw float samples, roa-run/2 "
-                                f"gzip'd residuals): "
+                                f"{SCHEMA_VERSION} and roa-run/3 (roa-run/1 stored raw float "
+                                f"samples, roa-run/2 gzip'd residuals): "
                                 f"re-run the commands into a new file, or read it with the roa "
                                 f"version that wrote it ({f.attrs.get('roa_version', '?')!s})",
                                 file=path, where="/")

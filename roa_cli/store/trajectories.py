@@ -59,14 +59,16 @@ def _extendable(g: h5py.Group, name: str, shape_tail=(), dtype="f8", unit: str |
                 doc: str | None = None, compress: bool = False, chunk: int = _CHUNK):
     """An extendable dataset (an existing one is returned as it is, whatever its filters).
     Index tables are not compressed: an append then rewrites a partial chunk in place (same
-    bytes where the file of the last flush has rows), never moves it (Durability)."""
+    bytes where the file of the last flush has rows, and a Fletcher32 checksum of the same
+    size), never moves it (Durability)."""
     if name in g:
         return g[name]
     gz = compress and dtype != TEXT
     ds = g.create_dataset(name, shape=(0,) + tuple(shape_tail), maxshape=(None,) + tuple(shape_tail),
                           dtype=dtype, chunks=(chunk,) + tuple(shape_tail),
                           compression="gzip" if gz else None,
-                          compression_opts=4 if gz else None, shuffle=gz)
+                          compression_opts=4 if gz else None, shuffle=gz,
+                          fletcher32=dtype != TEXT)
     if unit:
         ds.attrs["unit"] = unit
     if doc:

@@ -8,6 +8,7 @@ file I/O, objects with plain h5py (as a user's own script or a bad disk would).
 from __future__ import annotations
 
 import os
+import struct
 
 import h5py
 import numpy as np
@@ -69,6 +70,51 @@ def zero_chunk(path, dataset: str, nbytes: int = 64) -> str:
     return f"zeroed {nbytes} bytes of {dataset}'s first chunk"
 
 
+def stored_at(path, dataset: str) -> tuple[int, int]:
+    """(file offset, bytes) of the stored data of ``dataset``: its first chunk, or its
+    contiguous bytes, or for text the bytes of its first text in HDF5's global heap."""
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        at = ds.id.get_offset() if ds.chunks is None else ds.id.get_chunk_info(0).byte_offset
+        size = ds.id.get_storage_size() if ds.chunks is None else \
+            ds.id.get_chunk_info(0).size
+        if h5py.check_string_dtype(ds.dtype) is None:
+            return at, size
+    return _heap_object(path, at)
+
+
+def _heap_object(path, at: int) -> tuple[int, int]:
+    """(offset, size) of the text a variable-length heap ID at ``at`` points to: the ID is
+    (length u32, collection address u64, object index u32); a collection is 'GCOL', version,
+    3 reserved bytes, its size u64, then objects (index u16, references u16, 4 reserved,
+    size u64, the data padded to 8 bytes)."""
+    raw = open(path, "rb").read()
+    _, addr, index = struct.unpack_from("<IQI", raw, at)
+    assert raw[addr:addr + 4] == b"GCOL"
+    end, pos = addr + struct.unpack_from("<Q", raw, addr + 8)[0], addr + 16
+    while pos + 16 <= end:
+        k, _, size = struct.unpack_from("<HH4xQ", raw, pos)
+        if k == index:
+            return pos + 16, size
+        pos += 16 + -(-size // 8) * 8
+    raise AssertionError("heap object not found")
+
+
+def flip_in(path, dataset: str, rng: np.random.Generator | None = None) -> str:
+    """Flip one byte of the stored data of ``dataset`` (a bad sector under it)."""
+    with h5py.File(path, "r") as f:
+        if f[dataset].size == 0 or f[dataset].id.get_storage_size() == 0:
+            return "no change (nothing stored)"
+    at, size = stored_at(path, dataset)
+    if size == 0:
+        return "no change (an empty text)"
+    k = at + (int(rng.integers(size)) if rng is not None else 0)
+    raw = bytearray(open(path, "rb").read())
+    raw[k] ^= 0x5A if rng is None else int(rng.integers(1, 256))
+    open(path, "wb").write(bytes(raw))
+    return f"flipped byte {k - at} of /{dataset}'s stored data"
+
+
 # --------------------------------------------------------------------------- objects
 
 def delete(path, name: str) -> str:
@@ -78,9 +124,10 @@ def delete(path, name: str) -> str:
 
 
 def replace(path, name: str, data) -> str:
-    """Replace the dataset ``name`` by ``data`` (another shape or type)."""
+    """Replace the dataset ``name`` by ``data`` (another shape or type; its attributes but
+    the checksum ``crc32`` kept)."""
     with h5py.File(path, "r+") as f:
-        attrs = dict(f[name].attrs)
+        attrs = {k: v for k, v in f[name].attrs.items() if k != "crc32"}
         del f[name]
         ds = f.create_dataset(name, data=data)
         for k, v in attrs.items():
@@ -89,9 +136,14 @@ def replace(path, name: str, data) -> str:
 
 
 def set_values(path, name: str, values, index=slice(None)) -> str:
-    """Write ``values`` into ``name[index]`` (same shape and type, wrong content)."""
+    """Write ``values`` into ``name[index]`` (same shape and type, wrong content; a
+    ``crc32`` attribute made to match, as by a program that writes the layout wrongly)."""
+    from roa_cli.store.schema import array_crc
+
     with h5py.File(path, "r+") as f:
         f[name][index] = values
+        if "crc32" in f[name].attrs:
+            f[name].attrs["crc32"] = np.uint32(array_crc(f[name][()]))
     return f"wrote {values!r} into /{name}[{index}]"
 
 
@@ -126,11 +178,14 @@ ODD_VALUES = ["text", b"\xff\xfe", 7, -1, 2 ** 40, 1.5, np.nan, np.inf, -np.inf,
               np.arange(5, dtype="i1"), np.array([np.nan] * 3)]
 
 
-def random_damage(path, rng: np.random.Generator) -> str:
-    """One damage of a random kind at a random place."""
-    kind = rng.choice(["truncate", "flip", "flip_head", "delete", "retype", "attr",
-                       "del_attr", "values", "zero_chunk"])
-    objs = objects(path)
+def random_damage(path, rng: np.random.Generator, within: str = "") -> str:
+    """One damage of a random kind at a random place (``within``: in that group, by h5py;
+    or a byte flipped in the stored data of one of its datasets)."""
+    kinds = ["delete", "retype", "attr", "del_attr", "values", "zero_chunk", "flip_in"]
+    if not within:
+        kinds += ["truncate", "flip", "flip_head"]
+    kind = rng.choice(kinds)
+    objs = [o for o in objects(path) if o.startswith(within)]
     if kind == "truncate":
         return truncate(path, float(rng.uniform(0, 1)))
     if kind == "flip":
@@ -139,6 +194,10 @@ def random_damage(path, rng: np.random.Generator) -> str:
         return flip(path, rng, int(rng.integers(1, 40)), within=8192)
     if kind == "delete":
         return delete(path, objs[int(rng.integers(len(objs)))])
+    if kind == "flip_in":
+        with h5py.File(path, "r") as f:
+            dsets = [o for o in objs if isinstance(f[o], h5py.Dataset)]
+        return flip_in(path, dsets[int(rng.integers(len(dsets)))], rng)
     if kind in ("retype", "values"):
         with h5py.File(path, "r") as f:
             dsets = [o for o in objs if isinstance(f[o], h5py.Dataset)]
@@ -168,8 +227,35 @@ def random_damage(path, rng: np.random.Generator) -> str:
             return "no change (no chunked dataset)"
         return zero_chunk(path, chunked[int(rng.integers(len(chunked)))],
                           int(rng.integers(1, 200)))
-    attrs = attributes(path)
+    attrs = [(o, a) for o, a in attributes(path) if o.startswith(within)]
     obj, attr = attrs[int(rng.integers(len(attrs)))]
     if kind == "del_attr":
         return del_attr(path, obj, attr)
     return set_attr(path, obj, attr, ODD_VALUES[int(rng.integers(len(ODD_VALUES)))])
+
+
+def damage_at_random(path, rng: np.random.Generator, count: int, within: str = "") -> list:
+    """``count`` random damages (:func:`random_damage`), fewer if plain h5py cannot open the
+    file any more."""
+    what = []
+    for _ in range(count):
+        try:
+            what.append(random_damage(path, rng, within))
+        except (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError):
+            break
+    return what
+
+
+def still_flipped(path, what: list) -> bool:
+    """Whether a dataset that :func:`flip_in` damaged (``what``: the damages done) is still in
+    the file, as it was flipped (not deleted or replaced since)."""
+    flipped = [w.split(" of /", 1)[1].rsplit("'s stored data", 1)[0] for w in what
+               if w.startswith("flipped byte")]
+    flipped = [n for n in flipped if not n.endswith("traj/reason")]    # (no checksum)
+    later = " ".join(what)
+    try:
+        with h5py.File(path, "r") as f:
+            return any(name in f and f"/{name} by" not in later and f"into /{name}" not in
+                       later for name in flipped)
+    except (OSError, KeyError, ValueError, RuntimeError):
+        return False

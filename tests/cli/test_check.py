@@ -23,7 +23,7 @@ def test_a_whole_file_passes_and_reports_its_sets(roa, run_file):
     assert res.exit_code == 0, res.stderr
     out = res.json
     assert out["ok"] and out["closed_cleanly"] and not out["being_written"]
-    assert out["schema"] == "roa-run/3" and out["groups"] == ["scan"]
+    assert out["schema"] == "roa-run/4" and out["groups"] == ["scan"]
     with h5py.File(run_file, "r") as f:
         for fam in ("constant", "jump"):
             s = out["trajectory_sets"][f"/scan/{fam}"]

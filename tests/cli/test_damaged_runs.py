@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
+from roa_cli.store.schema import text_dataset
 from tests.cli import _damage as D
 from tests.cli._contained import contained
 from tests.cli.test_fuzz_contract import assert_contract
@@ -23,16 +24,21 @@ from tests.study.test_input_validation import BASE
 STUDY = BASE.replace("{a: 1, tau: 1}", "{tau: 1}").replace(
     "-a*x + 0.5*x(t - tau) - x**3", "-x - x(t - tau) + x**3").replace(
     "    phi: {x: p}\n", "    phi: {x: p}\n  - name: jump\n    params: [p]\n"
-    "    phi: {x: p*at0(theta)}\n") + "sweep:\n  parameter: tau\n  values: [1]\n"
+    "    phi: {x: p*at0(theta)}\n") + "sweep:\n  parameter: tau\n  values: [1]\n" + (
+    "bifurcation:\n  parameter: tau\n  range: [0, 2]\n  equilibria: {box: {x: [-2, 2]}}\n")
 
 
 def make_run(d):
-    """(study, a whole run file with /scan, /secondary and /lower) in the directory d."""
+    """(study, a whole run file with /scan, /secondary, /lower, /bifurcation (without
+    orbits: tests/store/test_schema_groups.py damages those) and /sweep) in the directory d."""
     study, run = d / "s.yaml", d / "run.h5"
     study.write_text(STUDY)
     for args in (["scan", study, "-o", run, "--quiet", "--backend", "numpy"],
                  ["secondary", run, "--quiet", "--backend", "numpy", "--no-verify"],
-                 ["lower", study, "-o", run, "--no-tune"]):
+                 ["lower", study, "-o", run, "--no-tune"],
+                 ["bifurcate", study, "-o", run, "--no-orbits"],
+                 ["sweep", study, "-o", run, "--quiet", "--backend", "numpy", "--no-secondary",
+                  "--t-end", "2"]):
         out = contained([str(a) for a in args], seconds=120)
         assert out["code"] == 0, out
     return study, run
@@ -88,7 +94,7 @@ EVERYWHERE = [
     ("no schema attribute", lambda p: D.del_attr(p, "", "schema"),
      ("HDF5 path /", "not a roa run file (no 'schema' attribute)")),
     ("a foreign schema", lambda p: D.set_attr(p, "", "schema", "roa-run/9"),
-     ("its schema is 'roa-run/9'; this roa reads roa-run/3",)),
+     ("its schema is 'roa-run/9'; this roa reads roa-run/4",)),
     ("a text file", _text, ("not a", "HDF5")),
     ("an empty HDF5 file", _empty_hdf5, ("no 'schema' attribute",)),
     ("no /study", _no_study, ("HDF5 path /study", "missing")),
@@ -138,6 +144,11 @@ LAYOUT = [
      (_set("/traj"), "columns have different lengths")),
     ("a NaN norm", lambda p: D.set_values(p, "scan/constant/traj/norm", np.nan, 0),
      (_set("/traj/norm"), "row 0 is nan: a norm is a finite number >= 0")),
+    ("a NaN r_min", lambda p: D.set_values(p, "scan/constant/traj/r_min", np.nan, 2),
+     (_set("/traj/r_min"), "row 2 is nan: a minimum of norms is a number >= 0")),
+    ("a k_min beyond the samples", lambda p: D.set_values(p, "scan/constant/traj/k_min",
+                                                          10 ** 7, 1),
+     (_set("/traj/k_min"), "row 1 is 10000000: not -1 or one of its")),
     ("a verdict outside the codes", lambda p: D.set_values(p, "scan/constant/traj/verdict",
                                                            99, 0),
      (_set("/traj/verdict"), "row 0 is 99, not an index into the 5 codes")),
@@ -153,7 +164,82 @@ LAYOUT = [
 ]
 
 
-@pytest.mark.parametrize("name,damage,fragments", LAYOUT, ids=[c[0] for c in LAYOUT])
+# --------------------------------------------------------------------------- other groups
+
+def _p(name):
+    return ("HDF5 path /" + name,)
+
+
+#: faults of /secondary, /lower, /bifurcation and /sweep found on open: (name, damage,
+#: fragments of the line)
+GROUPS = [
+    ("secondary rows deleted", lambda p: D.delete(p, "secondary/families/jump/rows/r_min"),
+     _p("secondary/families/jump/rows/r_min") + ("the dataset is missing",)),
+    ("secondary r_min NaN", lambda p: D.set_values(
+        p, "secondary/families/jump/rows/r_min", np.nan, 0),
+     _p("secondary/families/jump/rows/r_min") + ("row 0 is nan: must be a number >= 0",)),
+    ("secondary row out of range", lambda p: D.set_values(
+        p, "secondary/families/jump/rows/row", 10 ** 6, 0),
+     _p("secondary/families/jump/rows/row") + ("row 0 is 1000000: must be an index in 0..",)),
+    ("secondary candidate row out of range", lambda p: D.set_values(
+        p, "secondary/families/jump/candidates/row", 999, 1),
+     _p("secondary/families/jump/candidates/row") + ("row 1 is 999: beyond the",)),
+    ("secondary segment of another shape", lambda p: D.replace(
+        p, "secondary/families/jump/segment/values", np.zeros((3, 4))),
+     _p("secondary/families/jump/segment/values") + ("must be numbers of shape (J=",)),
+    ("secondary candidate table deleted", lambda p: D.delete(
+        p, "secondary/families/constant/candidates/c1"),
+     _p("secondary/families/constant/candidates/c1") + ("the group is missing",)),
+    ("secondary curve as text", lambda p: D.replace(
+        p, "secondary/families/constant/curve/t", np.array(["a", "b"], dtype=object)),
+     _p("secondary/families/constant/curve/t") + ("must be numbers",)),
+    ("lower W1 of another shape", lambda p: D.replace(p, "lower/tuned/W1", np.zeros((2, 1))),
+     _p("lower/tuned/W1") + ("must be numbers of shape (d, d), found float64 of shape "
+                             "(2, 1)",)),
+    ("lower gamma NaN", lambda p: D.set_values(p, "lower/identity/gamma", np.nan, 1),
+     _p("lower/identity/gamma") + ("row 1 is nan",)),
+    ("lower result not JSON", lambda p: (D.delete(p, "lower/result"), _text_ds(
+        p, "lower/result", "{not json")), _p("lower/result") + ("is not a JSON object",)),
+    ("lower tuned deleted", lambda p: D.delete(p, "lower/tuned"),
+     _p("lower/tuned") + ("the group is missing",)),
+    ("bifurcation hopf deleted", lambda p: D.delete(p, "bifurcation/hopf"),
+     _p("bifurcation/hopf") + ("the group is missing",)),
+    ("bifurcation a short column", lambda p: D.replace(p, "bifurcation/branch/unstable",
+                                                       np.zeros(2, dtype="i4")),
+     _p("bifurcation/branch/unstable") + ("must be integers of shape (P=",)),
+    ("bifurcation NaN parameter", lambda p: D.set_values(p, "bifurcation/branch/parameter",
+                                                         np.nan, 3),
+     _p("bifurcation/branch/parameter") + ("row 3 is nan: must be finite",)),
+    ("bifurcation stable out of range", lambda p: D.set_values(
+        p, "bifurcation/equilibria/stable", 7, 0),
+     _p("bifurcation/equilibria/stable") + ("row 0 is 7: must be 0, 1 or 2",)),
+    ("bifurcation layout deleted", lambda p: D.del_attr(p, "bifurcation", "layout"),
+     _p("bifurcation") + ("attribute 'layout' must be 'roa-bifurcation/1', found none",)),
+    ("sweep status unknown", lambda p: _text_ds(p, "sweep/status", ["bounde"], replace=True),
+     _p("sweep/status") + ("row 0 is 'bounde': must be one of bounded",)),
+    ("sweep done 3", lambda p: D.set_values(p, "sweep/done", 3, 0),
+     _p("sweep/done") + ("row 0 is 3: must be 0 or 1",)),
+    ("sweep values as integers", lambda p: D.replace(p, "sweep/values", np.array([1])),
+     _p("sweep/values") + ("must be numbers of shape (V,), found int64",)),
+    ("sweep family deleted", lambda p: D.delete(p, "sweep/families/constant"),
+     _p("sweep/families/constant") + ("the group is missing",)),
+    ("sweep R_hat negative", lambda p: D.set_values(p, "sweep/R_hat", -1.0, 0),
+     _p("sweep/R_hat") + ("row 0 is -1.0: must be >= 0 or NaN",)),
+]
+
+
+def _text_ds(p, name, data, replace=False):
+    from roa_cli.store.schema import text_dataset
+
+    with h5py.File(p, "r+") as f:
+        if replace:
+            del f[name]
+        parent, _, leaf = name.rpartition("/")
+        text_dataset(f[parent], leaf, data)
+
+
+@pytest.mark.parametrize("name,damage,fragments", LAYOUT + GROUPS,
+                         ids=[c[0] for c in LAYOUT + GROUPS])
 def test_layout_faults_are_found_on_open(made, tmp_path, name, damage, fragments):
     study, good = made
     for cmd in ("report", "scan -o"):              # a reader and a writer
@@ -164,21 +250,19 @@ def test_layout_faults_are_found_on_open(made, tmp_path, name, damage, fragments
 
 
 def test_a_changed_stored_study_is_found(made, tmp_path):
-    # a flipped byte that leaves a study that still loads: its hash is not the file's
+    # a study text rewritten (with its CRC) that still loads: its hash is not the file's
     study, good = made
     bad = tmp_path / "bad.h5"
     shutil.copy(good, bad)
     with h5py.File(bad, "r+") as f:
         text = f["study/source"][()].decode()
         del f["study/source"]
-        f["study"].create_dataset("source", data=text.replace("t_end: 5", "t_end: 6"),
-                                  dtype=h5py.string_dtype())
+        text_dataset(f["study"], "source", text.replace("t_end: 5", "t_end: 6"))
     refused(contained(["report", str(bad)]), bad, "/study/source",
             "does not match the file's study_hash")
     with h5py.File(bad, "r+") as f:
         del f["study/source"]
-        f["study"].create_dataset("source", data=text.replace("norm:", "nxrm:"),
-                                  dtype=h5py.string_dtype())
+        text_dataset(f["study"], "source", text.replace("norm:", "nxrm:"))
     line = refused(contained(["report", str(bad)]), bad, "/study/source",
                    "the stored study does not load", "unknown key 'nxrm'")
     assert "s.yaml" not in line                  # not the user's (whole) study file
@@ -208,3 +292,84 @@ def test_a_whole_file_passes_every_command(made, tmp_path):
         shutil.copy(good, tmp_path / "ok.h5")
         out = contained(args, seconds=120)
         assert out["code"] == 0, (cmd, out)
+
+
+# --------------------------------------------------------------------------- checksums
+
+#: datasets results are computed from, one byte flipped in their stored data (a chunk, with
+#: its Fletcher32 checksum, or a text's bytes, with its crc32)
+CHECKSUMMED = ["scan/constant/traj/verdict", "scan/constant/traj/t_decided",
+               "scan/constant/traj/norm", "scan/constant/traj/r_min",
+               "scan/constant/traj/k_min", "scan/constant/traj/n_samples",
+               "scan/constant/traj/p", "scan/jump/pieces/start", "scan/jump/pieces/qexp",
+               "scan/constant/rays/pass0/last_convergent",
+               "secondary/families/jump/rows/r_min", "secondary/families/jump/candidates/norm",
+               "secondary/families/jump/candidates/group",
+               "secondary/families/jump/segment/values", "secondary/families/jump/curve/r",
+               "lower/tuned/W0", "lower/tuned/gamma", "lower/result", "study/resolved",
+               "bifurcation/branch/parameter", "bifurcation/equilibria/x",
+               "bifurcation/branch/roots", "sweep/R_hat", "sweep/status",
+               "sweep/families/constant/R_hat"]
+#: the commands that read every one of them, tried on one dataset of each group
+EVERY_READER = ("report", "compare", "check", "secondary", "scan -o", "scan --resume")
+IN_EVERY_READER = ("scan/constant/traj/t_decided", "secondary/families/jump/rows/r_min",
+                   "lower/result", "bifurcation/equilibria/x", "sweep/status")
+
+
+@pytest.mark.parametrize("name", CHECKSUMMED)
+def test_a_flipped_byte_in_a_result_table_is_found(made, tmp_path, name):
+    study, good = made
+    bad = tmp_path / "bad.h5"
+    for cmd in EVERY_READER if name in IN_EVERY_READER else ("report", "scan -o"):
+        shutil.copy(good, bad)
+        what = D.flip_in(bad, name)
+        assert what.startswith("flipped"), what
+        refused(contained(commands(study, bad, good)[cmd], seconds=60), bad,
+                f"HDF5 path /{name}:", "checksum")
+
+
+def test_every_result_array_carries_a_checksum(made):
+    # the layout of roa-run/4: what a writer of roa stores, it stores checksummed
+    _, good = made
+    with h5py.File(good, "r") as f:
+        unchecked = []
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                vlen = h5py.check_string_dtype(obj.dtype) is not None
+                if vlen and "crc32" not in obj.attrs and not name.endswith("traj/reason"):
+                    unchecked.append(name)
+                elif not vlen and obj.ndim and not obj.fletcher32 and "crc32" not in obj.attrs:
+                    unchecked.append(name)
+        f.visititems(visit)
+    assert unchecked == []
+
+
+def test_a_file_of_the_previous_schema_is_read_not_added_to(made, tmp_path):
+    # roa-run/3: the same layout without checksums; readers read it, writers refuse it
+    study, good = made
+    old = tmp_path / "old.h5"
+    with h5py.File(good, "r") as src, h5py.File(old, "w") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        dst.attrs["schema"] = "roa-run/3"
+
+        def copy(name, obj):
+            if isinstance(obj, h5py.Group):
+                g = dst.require_group(name)
+            else:
+                grows = obj.maxshape[:1] == (None,)         # the tables stay extendable
+                g = dst.create_dataset(name, data=obj[()], dtype=obj.dtype, **(
+                    {"maxshape": obj.maxshape, "chunks": obj.chunks} if grows else {}))
+            for k, v in obj.attrs.items():
+                if k != "crc32":
+                    g.attrs[k] = v
+        src.visititems(copy)
+    for cmd in ("report", "check", "compare"):
+        out = contained(commands(study, old, good)[cmd], seconds=60)
+        assert out["code"] == 0, (cmd, out)
+    refused(contained(commands(study, old, good)["scan -o"], seconds=60), old,
+            "its schema is 'roa-run/3', written without the checksums of roa-run/4",
+            "write into a new -o file")
+    D.flip_in(old, "scan/constant/traj/t_decided")   # unchecked: read as it is
+    assert contained(["report", str(old)], seconds=60)["code"] == 0

@@ -284,6 +284,52 @@ def test_damaged_run_files_keep_the_contract(run_file, tmp_path, seed, command, 
     damaged_run_keeps_the_contract(run_file, tmp_path, seed, command, damages)
 
 
+#: the groups of the whole run file that random damage is aimed at, one at a time
+GROUPS = ("scan", "secondary", "lower", "bifurcation", "sweep", "study")
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2 ** 32 - 1), group=st.sampled_from(GROUPS),
+       command=st.sampled_from(("report", "compare", "check", "secondary",
+                                "scan -o --t-end 1")), damages=st.integers(1, 3))
+def test_damaged_groups_keep_the_contract(run_file, tmp_path, seed, group, command, damages):
+    """Damage within one group (h5py edits, or a byte flipped in a dataset's stored data): the
+    contract, and exit 2 whenever a flipped dataset is still in the file (its checksum)."""
+    damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages)
+
+
+@pytest.mark.reproduce
+@settings(max_examples=400, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2 ** 32 - 1), group=st.sampled_from(GROUPS),
+       command=st.sampled_from(RUN_COMMANDS + ("scan --resume",)), damages=st.integers(1, 5))
+def test_long_fuzz_damaged_groups(run_file, tmp_path, seed, group, command, damages):
+    damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages,
+                                     seconds=300)
+
+
+def damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages,
+                                     seconds: int = 60) -> None:
+    """Damage within ``group`` at random (``seed``), run ``command``: the contract, and exit 2
+    whenever a dataset with a byte flipped in its stored data is still in the file."""
+    from tests.cli.test_damaged_runs import commands
+
+    study, good = run_file
+    bad = tmp_path / f"bad-{seed}.h5"
+    shutil.copy(good, bad)
+    what = _damage.damage_at_random(bad, np.random.default_rng(seed), damages, within=group)
+    out = contained(commands(study, bad, good)[command], seconds=seconds,
+                    memory=1_500_000_000)
+    out["damage"] = what
+    codes = (0, 1, 2) if command == "secondary" and "no scan trajectories" in out["stderr"] \
+        else (0, 2)
+    assert_contract(out, codes=codes)
+    if _damage.still_flipped(bad, what):
+        assert out["code"] == 2, out
+    bad.unlink(missing_ok=True)
+
+
 # --------------------------------------------------------------------------- the long fuzz
 
 @pytest.mark.reproduce

@@ -59,7 +59,7 @@ def test_every_trajectory_is_stored_with_its_verdict(scanned):
             assert "first_nonconvergent" in g["rays/pass0"]
         assert total == res.trajectories
         assert f["scan"].attrs["rounds_completed"] == res.rounds
-        assert f.attrs["schema"] == "roa-run/3"
+        assert f.attrs["schema"] == "roa-run/4"
         assert "x(t - tau)" in f["study/source"][()].decode()
 
 

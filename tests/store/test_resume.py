@@ -63,6 +63,8 @@ def test_kill_9_then_resume_a_sweep_and_repair(tmp_path):
 def test_resume_refuses_another_study_or_nothing_to_resume(tmp_path, scan_ref):
     import h5py
 
+    from roa_cli.store.schema import array_crc, text_crc
+
     scan, _ = scan_ref
     out = tmp_path / "w.h5"
     r = run_roa([*SWEEP, "-o", out, "--resume"])
@@ -75,7 +77,9 @@ def test_resume_refuses_another_study_or_nothing_to_resume(tmp_path, scan_ref):
     assert run_roa([*one, "-o", out]).returncode == 0
     with h5py.File(out, "a") as f:
         f["sweep/done"][...] = 0
+        f["sweep/done"].attrs["crc32"] = array_crc(f["sweep/done"][()])
         f["sweep/status"][...] = ["pending"] * f["sweep/status"].shape[0]
+        f["sweep/status"].attrs["crc32"] = text_crc(["pending"] * f["sweep/status"].shape[0])
     other = tmp_path / "other.yaml"
     other.write_text(SWING.read_text().replace("a: 0.05 ", "a: 0.06 "))
     r = run_roa(["sweep", other, *one[2:], "-o", out, "--resume"])
