@@ -249,30 +249,28 @@ QUICK_COMMANDS = tuple(c if c != "scan -o" else "scan -o --t-end 1" for c in RUN
 
 
 def damaged_run_keeps_the_contract(run_file, tmp_path, seed: int, command: str,
-                                   damages: int, seconds: int = 60) -> None:
-    """Copy the run file, damage it ``damages`` times at random (``seed``), run ``command``
-    on it: exit 0, or exit 2 with one line; never a traceback, a hang or a memory blow-up.
-    (``secondary`` exits 1 for a file without scan trajectories: a failed run, one line.)
-    ``seconds``: the time limit; a scan onto a file whose damage is not found runs whole
-    (a few CPU seconds), so a loaded machine needs more than the default."""
+                                   damages: int, seconds: int = 60, within: str = "") -> None:
+    """Copy the run file, damage it ``damages`` times at random (``seed``; ``within``: in that
+    group), run ``command`` on it: exit 0, or exit 2 with one line; never a traceback, a hang
+    or a memory blow-up; exit 2 whenever a dataset with a byte flipped in its stored data is
+    still in the file (its checksum). (``secondary`` exits 1 for a file without scan
+    trajectories: a failed run, one line.) ``seconds``: the time limit; a scan onto a file
+    whose damage is not found runs whole (a few CPU seconds), so a loaded machine needs more
+    than the default."""
     from tests.cli.test_damaged_runs import commands
 
     study, good = run_file
     bad = tmp_path / f"bad-{seed}.h5"
     shutil.copy(good, bad)
-    rng = np.random.default_rng(seed)
-    what = []
-    for _ in range(damages):
-        try:
-            what.append(_damage.random_damage(bad, rng))
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError):
-            break                                  # plain h5py cannot open it any more
+    what = _damage.damage_at_random(bad, np.random.default_rng(seed), damages, within)
     out = contained(commands(study, bad, good)[command], seconds=seconds,
                     memory=1_500_000_000)
     out["damage"] = what
     codes = (0, 1, 2) if command == "secondary" and "no scan trajectories" in out["stderr"] \
         else (0, 2)
     assert_contract(out, codes=codes)
+    if _damage.still_flipped(bad, what):
+        assert out["code"] == 2, out
     bad.unlink(missing_ok=True)
 
 
@@ -296,7 +294,7 @@ GROUPS = ("scan", "secondary", "lower", "bifurcation", "sweep", "study")
 def test_damaged_groups_keep_the_contract(run_file, tmp_path, seed, group, command, damages):
     """Damage within one group (h5py edits, or a byte flipped in a dataset's stored data): the
     contract, and exit 2 whenever a flipped dataset is still in the file (its checksum)."""
-    damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages)
+    damaged_run_keeps_the_contract(run_file, tmp_path, seed, command, damages, within=group)
 
 
 @pytest.mark.reproduce
@@ -305,29 +303,8 @@ def test_damaged_groups_keep_the_contract(run_file, tmp_path, seed, group, comma
 @given(seed=st.integers(0, 2 ** 32 - 1), group=st.sampled_from(GROUPS),
        command=st.sampled_from(RUN_COMMANDS + ("scan --resume",)), damages=st.integers(1, 5))
 def test_long_fuzz_damaged_groups(run_file, tmp_path, seed, group, command, damages):
-    damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages,
-                                     seconds=300)
-
-
-def damaged_group_keeps_the_contract(run_file, tmp_path, seed, group, command, damages,
-                                     seconds: int = 60) -> None:
-    """Damage within ``group`` at random (``seed``), run ``command``: the contract, and exit 2
-    whenever a dataset with a byte flipped in its stored data is still in the file."""
-    from tests.cli.test_damaged_runs import commands
-
-    study, good = run_file
-    bad = tmp_path / f"bad-{seed}.h5"
-    shutil.copy(good, bad)
-    what = _damage.damage_at_random(bad, np.random.default_rng(seed), damages, within=group)
-    out = contained(commands(study, bad, good)[command], seconds=seconds,
-                    memory=1_500_000_000)
-    out["damage"] = what
-    codes = (0, 1, 2) if command == "secondary" and "no scan trajectories" in out["stderr"] \
-        else (0, 2)
-    assert_contract(out, codes=codes)
-    if _damage.still_flipped(bad, what):
-        assert out["code"] == 2, out
-    bad.unlink(missing_ok=True)
+    damaged_run_keeps_the_contract(run_file, tmp_path, seed, command, damages, seconds=300,
+                                   within=group)
 
 
 # --------------------------------------------------------------------------- the long fuzz
