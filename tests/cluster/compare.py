@@ -34,8 +34,8 @@ def contents(path) -> dict:
             if "samples" in parts or "pieces" in parts:
                 return
             for k, v in obj.attrs.items():
-                if k not in CLOCK:
-                    out[f"{name}@{k}"] = v
+                if k not in CLOCK and not (k == "crc32" and parts[-1] in CLOCK):
+                    out[f"{name}@{k}"] = v          # (a clock's checksum follows its values)
             if isinstance(obj, h5py.Dataset):
                 if parts[-1] not in CLOCK:
                     out[name] = obj[()]
