@@ -34,15 +34,14 @@ import numpy as np
 from roa_cli.errors import InputError, StudyError
 from roa_cli.store import runfile
 from roa_cli.store.runfile import TEXT, open_run, replace_group
+from roa_cli.store.layouts import SWEEP_LAYOUT, SWEEP_STATUSES
 from roa_cli.store.schema import array_dataset, text_dataset
 
 log = logging.getLogger(__name__)
 
-LAYOUT = "roa-sweep/1"
+LAYOUT = SWEEP_LAYOUT
 GROUP = "sweep"
-
-#: statuses of a sweep value
-STATUSES = ("bounded", "no bound found", "unstable", "failed", "pending")
+STATUSES = SWEEP_STATUSES
 
 
 # --------------------------------------------------------------------------- stability

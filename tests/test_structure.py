@@ -39,8 +39,6 @@ EXEMPT = {
     "roa_cli.dde.stepper:rk_attempt": "the numpy twin of the kernels' step",
     # not yet split (issue 24)
     "roa_cli.bifurcation.continuation:continue_from_hopf": "not yet split",
-    "roa_cli.store.bifurcation:write_bifurcation": "not yet split",
-    "roa_cli.store.bifurcation:write_orbits": "not yet split",
 }
 
 

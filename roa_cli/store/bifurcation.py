@@ -15,12 +15,13 @@ import numpy as np
 
 from roa_cli.errors import StoreError
 from roa_cli.store.runfile import TEXT, replace_group
+from roa_cli.store.layouts import (BIFURCATION_LAYOUT, BRANCH_MULTIPLIERS,
+                                   BRANCH_PROFILE_SAMPLES, BRANCH_ROOTS, TARGET_MULTIPLIERS,
+                                   TARGET_PROFILE_SAMPLES)
 from roa_cli.store.schema import CHECKSUM, text_dataset
 
 GROUP = "bifurcation"
-LAYOUT = "roa-bifurcation/1"
-#: roots kept per branch point (the rightmost ones)
-BRANCH_ROOTS = 8
+LAYOUT = BIFURCATION_LAYOUT
 _DIRECTION = {"destabilizing": 1, "stabilizing": -1}
 
 
@@ -222,12 +223,6 @@ def read_bifurcation(f: h5py.File) -> dict:
 # ----------------------------------------------------------------------------------------------
 # part 2: periodic orbits (roa_cli.bifurcation.orbits), the group /bifurcation/orbits
 
-#: phases per stored profile: along the branches, at the target
-BRANCH_PROFILE_SAMPLES = 128
-TARGET_PROFILE_SAMPLES = 512
-#: multipliers kept: per branch point, per orbit at the target
-BRANCH_MULTIPLIERS = 8
-TARGET_MULTIPLIERS = 16
 
 
 def _text(g: h5py.Group, name: str, items, description: str) -> None:

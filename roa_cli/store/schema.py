@@ -792,7 +792,7 @@ def _lower(f: h5py.File, out: list) -> None:
 
 def _sweep(f: h5py.File, out: list) -> None:
     """/sweep (docs/report.md): one row per value, every column of one length."""
-    from roa_cli.sweep import LAYOUT, STATUSES
+    from roa_cli.store.layouts import SWEEP_LAYOUT as LAYOUT, SWEEP_STATUSES as STATUSES
 
     g = f["sweep"]
     if not _layout(g, LAYOUT, out):
@@ -829,7 +829,7 @@ def _sweep(f: h5py.File, out: list) -> None:
 
 def _bifurcation(f: h5py.File, out: list) -> None:
     """/bifurcation (docs/bifurcation.md): part 1 and, if computed, the periodic orbits."""
-    from roa_cli.store.bifurcation import BRANCH_ROOTS, LAYOUT
+    from roa_cli.store.layouts import BIFURCATION_LAYOUT as LAYOUT, BRANCH_ROOTS
 
     g = f["bifurcation"]
     if not _layout(g, LAYOUT, out) or not _has(g, "states", out):
@@ -884,8 +884,8 @@ def _bifurcation(f: h5py.File, out: list) -> None:
 def _orbits(o: h5py.Group, out: list, d: dict, H: int) -> None:
     """/bifurcation/orbits: a branch per Hopf point (of the ``H`` stored), the orbits at the
     target; ``d``: the number of states n."""
-    from roa_cli.store.bifurcation import (BRANCH_MULTIPLIERS, BRANCH_PROFILE_SAMPLES,
-                                           TARGET_MULTIPLIERS, TARGET_PROFILE_SAMPLES)
+    from roa_cli.store.layouts import (BRANCH_MULTIPLIERS, BRANCH_PROFILE_SAMPLES,
+                                       TARGET_MULTIPLIERS, TARGET_PROFILE_SAMPLES)
 
     bs = _group(o, "branches", out)
     kept = set()
