@@ -59,7 +59,8 @@ def _joined(parts: list[np.ndarray]) -> np.ndarray:
 
 def merge(records: list[dict]) -> list[tuple]:
     """The sink calls of a batch split into contiguous sub-slices (``records`` in slice order):
-    a list of ("chunk", args) and ("verdicts", args), in the order the engine makes them."""
+    a list of ("chunk", args) and ("verdicts", args), in the order the engine makes them
+    (records of :func:`shape`: chunk calls with ids, k0 and counts only)."""
     by_k0: dict[int, list] = {}
     for rec in records:
         for item in rec["chunks"]:
@@ -69,8 +70,11 @@ def merge(records: list[dict]) -> list[tuple]:
         parts = by_k0[k0]
         ids = np.concatenate([p[1] for p in parts])
         counts = np.concatenate([p[2] for p in parts])
-        x, r = _joined([p[3] for p in parts]), _joined([p[4] for p in parts])
-        calls.append(("chunk", (ids, k0, counts, x, r)))
+        if len(parts[0]) > 3:          # with the samples (a Recorder's record)
+            x, r = _joined([p[3] for p in parts]), _joined([p[4] for p in parts])
+            calls.append(("chunk", (ids, k0, counts, x, r)))
+        else:                          # the shape of a kept record only
+            calls.append(("chunk", (ids, k0, counts)))
         vs = [rec["verdicts"][k0] for rec in records if k0 in rec["verdicts"]]
         if vs:
             calls.append(("verdicts", (np.concatenate([v[0] for v in vs]),
@@ -94,3 +98,113 @@ def replay(calls: list[tuple], sink) -> None:
 def decided(record: dict) -> int:
     """Rows a task decided (for the progress bar)."""
     return int(sum(v[0].size for v in record["verdicts"].values()))
+
+
+def keep(record: dict) -> dict:
+    """A Recorder's record as a worker keeps it until its pieces are encoded: every
+    trajectory's samples contiguous (``x`` (S, n), ``r`` (S,), trajectory ``tids[i]`` from
+    row ``start[i]``, its first sample index ``kfirst[i]``) and the :func:`shape`."""
+    chunks = record["chunks"]
+    order: dict[int, int] = {}
+    total: list[int] = []
+    for _, ids, counts, _, _ in chunks:
+        for t, c in zip(ids.tolist(), counts.tolist()):
+            i = order.setdefault(t, len(order))
+            if i == len(total):
+                total.append(0)
+            total[i] += c
+    for v in record["verdicts"].values():   # decided without samples
+        for t in v[0].tolist():
+            if order.setdefault(t, len(order)) == len(total):
+                total.append(0)
+    total_ = np.array(total, dtype=np.int64)
+    start = np.cumsum(total_) - total_
+    n = chunks[0][3].shape[2] if chunks else 0
+    x, r = np.empty((int(total_.sum()), n)), np.empty(int(total_.sum()))
+    at = start.copy()
+    kfirst = np.full(total_.size, -1, dtype=np.int64)
+    knext = np.zeros(total_.size, dtype=np.int64)
+    for k0, ids, counts, cx, cr in chunks:
+        for row, (t, c) in enumerate(zip(ids.tolist(), counts.tolist())):
+            if c <= 0:
+                continue
+            i = order[t]
+            if kfirst[i] < 0:
+                kfirst[i] = knext[i] = k0
+            if knext[i] != k0:
+                raise ValueError("internal: a trajectory's chunks are not contiguous")
+            x[at[i]:at[i] + c], r[at[i]:at[i] + c] = cx[row, :c], cr[row, :c]
+            at[i] += c
+            knext[i] += c
+    tids = np.fromiter(order, np.int64, len(order))
+    return {"x": x, "r": r, "tids": tids, "start": start, "kfirst": kfirst,
+            "shape": {"chunks": [c[:3] for c in chunks], "verdicts": record["verdicts"],
+                      "tally": (tids, total_) + _minima(r, start, total_, kfirst)}}
+
+
+def _minima(r, start, total, kfirst):
+    """min_k r(t_k) of every trajectory and its first k, NaN never counting (inf and -1 for
+    none), as TrajectorySet tracks them."""
+    r_min = np.full(total.size, np.inf)
+    k_min = np.full(total.size, -1, dtype=np.int64)
+    for i in np.flatnonzero(total > 0):
+        seg = r[start[i]:start[i] + total[i]]
+        seg = np.where(np.isnan(seg), np.inf, seg)
+        a = int(np.argmin(seg))
+        if seg[a] < np.inf:
+            r_min[i], k_min[i] = seg[a], kfirst[i] + a
+    return r_min, k_min
+
+
+def shape(kept: dict) -> dict:
+    """What the client needs of a kept record to cut its pieces: the chunk calls' (k0, ids,
+    counts), the verdict calls, and per trajectory (ids, samples, r_min, k_min)."""
+    return kept["shape"]
+
+
+def encode_kept(kept: dict, tids, k0, counts, quanta, rel, breaks, dt):
+    """The pieces (tids, k0, counts) of a kept record, encoded (roa_cli.store.pieces)."""
+    from roa_cli.store import pieces
+
+    tids = np.asarray(tids, dtype=np.int64)
+    pos = np.searchsorted(kept["tids"], tids, sorter=np.argsort(kept["tids"]))
+    idx = np.argsort(kept["tids"])[pos]
+    starts = kept["start"][idx] + (np.asarray(k0, dtype=np.int64) - kept["kfirst"][idx])
+    return pieces.encode(kept["x"], kept["r"], starts, tids, k0, counts, quanta, rel, breaks,
+                         dt)
+
+
+def cut(shapes: list[dict]):
+    """The merged sink calls of a batch's tasks (their :func:`shape` in slice order) and the
+    pieces (tids, k0, counts) the trajectory set cuts, split by the task that holds their
+    samples: (calls, [pieces of task 0, ...])."""
+    from roa_cli.store.pieces import Planner
+
+    calls = merge(shapes)
+    owned = [s["tally"][0] for s in shapes]
+    tids = np.concatenate(owned) if owned else np.zeros(0, dtype=np.int64)
+    task = np.repeat(np.arange(len(owned)), [t.size for t in owned])
+    planner = Planner(tids)
+    for kind, args in calls:
+        if kind == "chunk":
+            planner.chunk(args[0], args[1], args[2])
+        else:
+            planner.verdicts(args[0])
+    p_tids, p_k0, p_count = planner.pieces()
+    order = np.argsort(tids, kind="stable")
+    of = task[order[np.searchsorted(tids[order], p_tids)]] if p_tids.size else p_tids
+    return calls, [(p_tids[of == i], p_k0[of == i], p_count[of == i])
+                   for i in range(len(owned))]
+
+
+def finish(sink, shapes: list[dict], encoded: list, calls: list[tuple]) -> None:
+    """Append the tasks' encoded pieces to ``sink``'s trajectory set, then hand ``sink`` the
+    verdict calls in the engine's order (each trajectory's row is assigned there)."""
+    from roa_cli.store import pieces
+
+    ts = pieces.target(sink)
+    for s, enc in zip(shapes, encoded):
+        pieces.append(ts, enc, *s["tally"])
+    for kind, args in calls:
+        if kind == "verdicts":
+            sink.verdicts(*args)

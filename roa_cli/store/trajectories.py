@@ -571,15 +571,27 @@ class TrajectorySet:
         parent, sub_k0, sub_count, rows = _cut(counts, k0s, self.breaks, self.dt)
         data, orders, rices, qexp, nbytes = codec.encode(x, r, rows, sub_count, self.quanta,
                                                          self.rel)
-        runfile.reserve(self.g.file, 65536 + data.nbytes)
-        if data.size:
-            parts = -(-data.size // _SAMPLE_CHUNK)      # chunks of equal size: no padding
-            ds = self.samples.create_dataset(
-                f"{block:06d}", data=data, chunks=(-(-data.size // parts),), fletcher32=True)
-            ds.attrs["description"] = "bytes of the sample codec's pieces (pieces/)"
+        write_block(self.samples, self.g.file, block, data)
         starts = np.cumsum(nbytes) - nbytes
         return (parent, sub_k0, sub_count, np.full(parent.size, block, dtype=np.int64), starts,
                 nbytes, orders, rices, qexp)
+
+    def add_encoded(self, ids, n_samples, r_min, k_min, pieces=None) -> None:
+        """Hook for samples encoded elsewhere (roa_cli.store.pieces): trajectories ``ids``
+        (nothing staged for them) get their sample counts and r minima before their
+        verdicts; ``pieces`` (tids, k0, counts, write): ``write(block)``, run in the
+        background writer, writes block ``block`` and returns what _write_blocks does."""
+        slots = self._slots.lookup(ids)
+        self._slots.spilled[slots] = n_samples
+        self._slots.rmin[slots] = r_min
+        self._slots.kmin[slots] = k_min
+        if pieces is not None:
+            tids, k0, counts, write = pieces
+            self._wait_write()                  # one write at a time
+            block = self._next_block
+            self._next_block += 1
+            self._write_job = writer.submit(write, block)
+            self._unindexed.append((tids, k0, counts, self._write_job))
 
     def _wait_write(self) -> None:
         """Wait for this set's write in the background writer; its error is raised here."""
@@ -661,6 +673,17 @@ class TrajectorySet:
                 self._provisional = [q for q in self._provisional if q[0] not in fixed]
         if durable:
             runfile.flush(self.g.file)
+
+
+def write_block(samples: h5py.Group, file, block: int, data: np.ndarray) -> None:
+    """Block ``block`` of encoded bytes in ``samples`` (none for no bytes), room for it
+    reserved in ``file`` first (runfile.reserve)."""
+    runfile.reserve(file, 65536 + data.nbytes)
+    if data.size:
+        parts = -(-data.size // _SAMPLE_CHUNK)      # chunks of equal size: no padding
+        ds = samples.create_dataset(
+            f"{block:06d}", data=data, chunks=(-(-data.size // parts),), fletcher32=True)
+        ds.attrs["description"] = "bytes of the sample codec's pieces (pieces/)"
 
 
 def _extend_index(idx: "StoredIndex", rows: list[dict]) -> "StoredIndex":

@@ -62,3 +62,27 @@ def differences(a, b) -> list[str]:
         elif not _equal(u, v):
             bad.append(k)
     return bad
+
+
+def pieces(path) -> dict:
+    """Trajectory set -> the sorted list of its stored pieces, each (trajectory row, k0,
+    count, order, rice, qexp, bytes): what the file holds apart from the blocks' layout."""
+    out = {}
+    with h5py.File(path, "r", locking=False) as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Group) and "traj" in obj and "pieces" in obj:
+                pc = obj["pieces"]
+                cols = {k: pc[k][()] for k in ("traj", "k0", "count", "block", "start",
+                                               "nbytes", "order", "rice", "qexp")}
+                rows = []
+                for j in range(cols["traj"].size):
+                    a, nb = int(cols["start"][j]), int(cols["nbytes"][j])
+                    blk = obj["samples"][f"{int(cols['block'][j]):06d}"] if nb else None
+                    data = bytes(blk[a:a + nb]) if nb else b""
+                    rows.append((int(cols["traj"][j]), int(cols["k0"][j]),
+                                 int(cols["count"][j]), tuple(cols["order"][j].tolist()),
+                                 tuple(cols["rice"][j].tolist()),
+                                 tuple(cols["qexp"][j].tolist()), data))
+                out[name] = sorted(rows)
+        f.visititems(visit)
+    return out

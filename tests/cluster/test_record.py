@@ -30,7 +30,25 @@ def _points():
     return rng.uniform(-1.6, 1.6, (40, 2))
 
 
-def _write(path, ctx, P, cuts):
+def _records(ctx, table, ids, cuts) -> list[dict]:
+    """The records of the sub-slices between ``cuts``, each integrated on its own."""
+    recs = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        rows = np.arange(a, b)
+        rec = record.Recorder()
+        integrate(ctx.system, table.rows(rows), ctx.options, ctx.norm, sink=rec,
+                  ids=ids[rows])
+        recs.append(rec.record())
+    return recs
+
+
+def _replayed(ts, ctx, table, ids, cuts):
+    record.replay(record.merge(_records(ctx, table, ids, cuts)), ts)
+
+
+def _write(path, ctx, P, cuts, via=_replayed):
+    """The batch P written into a set directly (cuts None) or by ``via`` in the sub-slices
+    between ``cuts``."""
     fam = ctx.families[0]
     table = fam.table(P, nodes_per_unit=ctx.nodes_per_unit[0])
     ids = 100 + np.arange(P.shape[0])
@@ -42,14 +60,7 @@ def _write(path, ctx, P, cuts):
         if cuts is None:
             integrate(ctx.system, table, ctx.options, ctx.norm, sink=ts, ids=ids)
         else:
-            recs = []
-            for a, b in zip(cuts[:-1], cuts[1:]):
-                rows = np.arange(a, b)
-                rec = record.Recorder()
-                integrate(ctx.system, table.rows(rows), ctx.options, ctx.norm, sink=rec,
-                          ids=ids[rows])
-                recs.append(rec.record())
-            record.replay(record.merge(recs), ts)
+            via(ts, ctx, table, ids, cuts)
         ts.flush()
 
 
