@@ -51,6 +51,16 @@ _DASK_LOGGERS = ("distributed", "tornado", "asyncio")
 
 def simulate(recipe, options, table, ids, backend, threads):
     """Worker side of a task: integrate ``table`` into a Recorder and return its record."""
+    return _simulate(recipe, options, table, ids, backend, threads).record()
+
+
+def simulate_kept(recipe, options, table, ids, backend, threads):
+    """Worker side of a task whose sink is a trajectory set: its record kept for encoding
+    (roa_cli.cluster.record.keep); it stays on the worker, the client gathers its shape."""
+    return rec.keep(_simulate(recipe, options, table, ids, backend, threads).record())
+
+
+def _simulate(recipe, options, table, ids, backend, threads):
     from roa_cli.dde.solve import integrate
 
     ctx = _CONTEXTS.get(recipe.key)
@@ -67,7 +77,7 @@ def simulate(recipe, options, table, ids, backend, threads):
     sink = rec.Recorder()
     kwargs = {} if backend is None else {"backend": backend}
     integrate(system, table, options, norm, sink=sink, ids=ids, **kwargs)
-    return sink.record()
+    return sink
 
 
 def worker_threads() -> int:
@@ -89,9 +99,14 @@ def _lost(exc: BaseException) -> bool:
 
 @dataclass
 class _Slice:
+    """The tasks of one slice: ``futures`` their simulations (kept on the workers when
+    ``shapes``, the futures of their shapes, is set), ``args`` (recipe, options, table,
+    ids, backend) of each, for a rerun."""
+
     futures: list
     rows: int
-    args: list            # (recipe, options, table, ids, backend) of each task, for a rerun
+    args: list
+    shapes: list | None = None
 
 
 class DaskExecutor:
@@ -139,6 +154,8 @@ class DaskExecutor:
                                f"{_first_line(exc)}") from None
         self._recipes: dict[str, object] = {}
         self._count = 0
+        self._planned: dict[int, list] = {}     # the encode tasks' arguments, for a rerun
+        self._encoding: list = []                # encode tasks running (cancelled on a stop)
         self.threads = worker_threads() if scheduler else 1
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -185,20 +202,29 @@ class DaskExecutor:
         edges = np.linspace(0, rows, pieces + 1).round().astype(int)
         return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
-    def _submit(self, rf, recipe, options, table, ids, backend):
+    def _submit(self, rf, recipe, options, table, ids, backend, kept=False):
+        """A task's simulation, and with ``kept`` the future of its shape too."""
         self._count += 1
-        return self.client.submit(simulate, rf, options, table, ids, backend, self.threads,
-                                  key=f"roa-{recipe.key[:8]}-{self._count}", pure=False)
+        key = f"{recipe.key[:8]}-{self._count}"
+        fut = self.client.submit(simulate_kept if kept else simulate, rf, options, table, ids,
+                                 backend, self.threads, key=f"roa-simulate-{key}", pure=False)
+        if not kept:
+            return fut, None
+        return fut, self.client.submit(rec.shape, fut, key=f"roa-shape-{key}", pure=False)
 
-    def _result(self, s: _Slice, i: int, progress, done_rows, total, t_end):
-        """The record of task i of a slice. A task the scheduler cancelled while the client
-        is still connected (its scattered study lost with the workers that held it) is
-        submitted again, with the study scattered anew, up to RERUNS times."""
+    def _result(self, s: _Slice, i: int, progress, done_rows, total, t_end, what="shape",
+                encode=None):
+        """The record (or shape, or with ``encode`` the encoded pieces) of task i of a slice.
+        A task the scheduler cancelled while the client is still connected (its scattered
+        study lost with the workers that held it) is submitted again, with the study
+        scattered anew, up to RERUNS times."""
         from distributed.client import FutureCancelledError
 
         for attempt in range(RERUNS + 1):
             try:
-                return s.futures[i].result()
+                if encode is not None:
+                    return encode[i].result()
+                return (s.futures[i] if s.shapes is None else s.shapes[i]).result()
             except FutureCancelledError:
                 if attempt == RERUNS or self.client.status != "running":
                     raise
@@ -206,12 +232,21 @@ class DaskExecutor:
             held = self._recipes.get(recipe.key)
             if held is None or held.status != "finished":
                 self._recipes.pop(recipe.key, None)
-            s.futures[i] = self._submit(self._recipe_future(recipe), *s.args[i])
-            self._wait_all([s.futures[i]], progress, done_rows, total, 0, t_end)
+            s.futures[i], shape = self._submit(self._recipe_future(recipe), *s.args[i],
+                                               kept=s.shapes is not None)
+            if s.shapes is not None:
+                s.shapes[i] = shape
+            if encode is not None:
+                encode[i] = self._encode(s.futures[i], *self._planned[id(encode)][i])
+            self._wait_all([encode[i] if encode is not None else shape or s.futures[i]],
+                           progress, done_rows, total, 0, t_end)
 
     def submit(self, recipe, system, options, batches, backend=None):
-        """Start every batch's tasks; returns the handle :meth:`wait` takes."""
+        """Start every batch's tasks; returns the handle :meth:`wait` takes. A batch whose
+        sink writes a trajectory set has its samples encoded on the workers (kept there
+        until the client has cut the pieces, roa_cli.store.pieces)."""
         from roa_cli.dde.solve import _rows_that_fit
+        from roa_cli.store.pieces import target
 
         try:
             rf = self._recipe_future(recipe)
@@ -220,16 +255,20 @@ class DaskExecutor:
             for b in batches:
                 B = int(b.table.batch)
                 ids = np.asarray(b.ids)
+                kept = target(b.sink) is not None
                 step = max(1, min(B, _rows_that_fit(system, options)))
                 slices = []
                 for s0 in range(0, B, step):
                     s1 = min(B, s0 + step)
-                    futs, args = [], []
+                    s = _Slice([], s1 - s0, [], [] if kept else None)
                     for a, c in self._cuts(s1 - s0, threads):
                         idx = np.arange(s0 + a, s0 + c)
-                        args.append((recipe, options, b.table.rows(idx), ids[idx], backend))
-                        futs.append(self._submit(rf, *args[-1]))
-                    slices.append(_Slice(futs, s1 - s0, args))
+                        s.args.append((recipe, options, b.table.rows(idx), ids[idx], backend))
+                        fut, shape = self._submit(rf, *s.args[-1], kept=kept)
+                        s.futures.append(fut)
+                        if kept:
+                            s.shapes.append(shape)
+                    slices.append(s)
                 handle.append((b, slices, float(options.t_end)))
             return handle
         except Exception as exc:
@@ -237,19 +276,30 @@ class DaskExecutor:
                 raise self._lost_error(exc) from None
             raise
 
+    def _encode(self, kept, tids, k0, counts, ts):
+        """The task encoding the pieces (tids, k0, counts) of a kept record on its worker,
+        before any simulation waiting there (the client is waiting for it)."""
+        self._count += 1
+        return self.client.submit(rec.encode_kept, kept, tids, k0, counts, ts.quanta, ts.rel,
+                                  ts.breaks, ts.dt, key=f"roa-encode-{self._count}",
+                                  pure=False, priority=10)
+
     def wait(self, handle, progress=None) -> None:
-        """Replay every batch of ``handle`` into its sink, in order, as its tasks finish."""
+        """Write every batch of ``handle`` into its sink, in order, as its tasks finish."""
         try:
             for b, slices, t_end in handle:
                 done_rows = 0
                 total = sum(s.rows for s in slices)
                 for s in slices:
-                    self._wait_all(s.futures, progress, done_rows, total,
-                                   (s.rows / max(1, len(s.futures))), t_end)
-                    records = [self._result(s, i, progress, done_rows, total, t_end)
-                               for i in range(len(s.futures))]
-                    rec.replay(rec.merge(records), b.sink)
-                    for f in s.futures:
+                    self._wait_all(s.futures if s.shapes is None else s.shapes, progress,
+                                   done_rows, total, (s.rows / max(1, len(s.futures))), t_end)
+                    got = [self._result(s, i, progress, done_rows, total, t_end)
+                           for i in range(len(s.futures))]
+                    if s.shapes is None:
+                        rec.replay(rec.merge(got), b.sink)
+                    else:
+                        self._write_kept(s, b.sink, got, progress, done_rows, total, t_end)
+                    for f in s.futures + (s.shapes or []):
                         f.release()
                     done_rows += s.rows
                     if progress is not None:
@@ -264,6 +314,28 @@ class DaskExecutor:
                 raise ClusterError(f"a task killed every worker that ran it ({exc}); the "
                                    "run file keeps every completed batch") from None
             raise
+
+    def _write_kept(self, s: _Slice, sink, shapes, progress, done_rows, total, t_end):
+        """Cut the slice's pieces from its tasks' shapes, have them encoded where the
+        samples are, and append them (roa_cli.cluster.record.cut, finish)."""
+        from roa_cli.store.pieces import target
+
+        ts = target(sink)
+        calls, planned = rec.cut(shapes)
+        args = [p + (ts,) for p in planned]
+        encode = [self._encode(f, *a) for f, a in zip(s.futures, args)]
+        self._planned[id(encode)] = args
+        self._encoding.extend(encode)
+        try:
+            self._wait_all(encode, progress, done_rows, total, 0, t_end)
+            encoded = [self._result(s, i, progress, done_rows, total, t_end, encode=encode)
+                       for i in range(len(encode))]
+            rec.finish(sink, shapes, encoded, calls)
+        finally:
+            self._planned.pop(id(encode), None)
+        for f in encode:
+            f.release()
+        self._encoding = []
 
     def _wait_all(self, futures, progress, done_rows, total, per_task, t_end) -> None:
         """Until every future is done, in order, POLL seconds at a time (a done-callback wakes
@@ -286,7 +358,9 @@ class DaskExecutor:
             stop.checkpoint()
 
     def _cancel(self, handle) -> None:
-        futs = [f for _, slices, _ in handle for s in slices for f in s.futures]
+        futs = [f for _, slices, _ in handle for s in slices
+                for f in s.futures + (s.shapes or [])] + self._encoding
+        self._encoding = []
         with contextlib.suppress(Exception):
             self.client.cancel(futs)
 

@@ -22,7 +22,7 @@ from roa_cli.scan.run import run_scan  # noqa: E402
 from roa_cli.secondary import run_secondary  # noqa: E402
 from roa_cli.study.load import load_study  # noqa: E402
 from roa_cli.sweep import run_sweep  # noqa: E402
-from tests.cluster.compare import differences  # noqa: E402
+from tests.cluster.compare import differences, pieces  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = {"t_end": 60.0}
@@ -45,6 +45,7 @@ def _scan_both(tmp_path, cluster, study, **kw):
     ra = run_scan(study, a, solver_overrides=SHORT, **kw)
     rb = run_scan(study, b, solver_overrides=SHORT, executor=cluster, **kw)
     assert differences(a, b) == []
+    assert pieces(a) == pieces(b)           # encoded on the workers: the same bytes
     assert ra.to_json()["families"] == rb.to_json()["families"]
     return a, ra
 
@@ -79,6 +80,7 @@ def test_secondary_is_the_in_process_secondary(tmp_path, cluster, swing):
     rb = run_secondary(b, refine=True, max_rounds=3, executor=cluster)
     assert ra.simulated == rb.simulated > 4
     assert differences(a, b) == []
+    assert pieces(a) == pieces(b)
 
 
 def test_sweep_is_the_in_process_sweep(tmp_path, cluster, swing):
@@ -90,6 +92,7 @@ def test_sweep_is_the_in_process_sweep(tmp_path, cluster, swing):
     assert [p.R_hat for p in ra.points] == [p.R_hat for p in rb.points]
     assert any(p.R_hat is not None for p in ra.points)
     assert differences(a, b) == []
+    assert pieces(a) == pieces(b)
 
 
 def test_a_worker_killed_mid_task_changes_nothing(tmp_path, cluster, swing):
@@ -122,6 +125,7 @@ def test_a_worker_killed_mid_task_changes_nothing(tmp_path, cluster, swing):
     th.join()
     assert killed, "no task was seen running"
     assert differences(a, b) == [], killed
+    assert pieces(a) == pieces(b)
     # the nanny starts a new worker; the cluster goes on with both
     t0 = time.monotonic()
     while len(client.scheduler_info()["workers"]) < 2 and time.monotonic() - t0 < 180:

@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("distributed", reason="the cluster tests need dask.distributed "
                     "(pip install -e '.[test]' installs it)")
 
-from tests.cluster.compare import differences  # noqa: E402
+from tests.cluster.compare import differences, pieces  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -83,3 +83,4 @@ def test_lost_scheduler_then_resume_in_process(tmp_path):
                          text=True)
     assert res.returncode == 0, res.stderr
     assert differences(ref, run) == []
+    assert pieces(ref) == pieces(run)
