@@ -155,28 +155,41 @@ def _command(n: int, how: str, out: str) -> list[str]:
     return cmd
 
 
-def _one(n: int, how: str) -> float:
+def _one(n: int, how: str) -> tuple[float, float]:
+    """(wall, cpu) seconds of one whole command; cpu is user + system of the command and of
+    every process it waited for (the local cluster's worker processes)."""
+    import resource
+
     with tempfile.TemporaryDirectory(prefix="roa-bench-") as work:
         out = os.path.join(work, "w3.h5")
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(_command(n, how, out), check=True, capture_output=True,
                        env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
-        return time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
-def scaling(n: int = 101, pairs: int = 2) -> dict:
-    """Whole commands, in alternated pairs (A B A B ...): in-process (2 numba threads)
-    against 2 local workers, and 1 against 2 workers; ratios pair by pair, medians kept."""
+def scaling(n: int = 201, pairs: int = 3) -> dict:
+    """Whole commands, in alternated pairs (A B A B ...): 2 local workers against the
+    in-process run (2 numba threads), and 1 against 2 workers; wall and CPU seconds, the
+    ratios pair by pair, their medians kept, and the load average before and after."""
     import numpy as np
 
-    res = {"grid": n, "pairs": pairs}
+    res = {"grid": n, "pairs": pairs, "load_average": [os.getloadavg()[0]]}
     for a, b in (("workers2", "inprocess"), ("workers1", "workers2")):
-        ta, tb = [], []
+        runs = {a: [], b: []}
         for _ in range(pairs):
-            ta.append(_one(n, a))
-            tb.append(_one(n, b))
-        res[f"{a}_vs_{b}"] = {a: ta, b: tb,
-                              "ratio_median": float(np.median(np.array(ta) / np.array(tb)))}
+            for how in (a, b):
+                runs[how].append(_one(n, how))
+        wa, wb = (np.array([w for w, _ in runs[k]]) for k in (a, b))
+        ca, cb = (np.array([c for _, c in runs[k]]) for k in (a, b))
+        res[f"{a}_vs_{b}"] = {a: wa.tolist(), b: wb.tolist(), f"{a}_cpu": ca.tolist(),
+                              f"{b}_cpu": cb.tolist(),
+                              "ratio_median": float(np.median(wa / wb)),
+                              "cpu_ratio_median": float(np.median(ca / cb))}
+        res["load_average"].append(os.getloadavg()[0])
     _save(f"scaling_{n}", res)
     return res
 

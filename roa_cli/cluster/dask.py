@@ -45,6 +45,14 @@ POLL = 0.2
 #: bound on the worker-side cache of contexts (a sweep has one per value)
 _KEEP = 4
 
+#: dask settings of a local cluster (docs/cluster.md): the workers' statistical profiler off
+#: and the monitors polled less often, so that the cluster's own bookkeeping takes little of
+#: the cores the workers share with the client
+QUIET_CLUSTER = {"distributed.worker.profile.enabled": False,
+                 "distributed.admin.tick.interval": "1s",
+                 "distributed.admin.system-monitor.interval": "2s",
+                 "distributed.worker.memory.monitor-interval": "1s"}
+
 _CONTEXTS: dict[str, tuple] = {}
 _DASK_LOGGERS = ("distributed", "tornado", "asyncio")
 
@@ -142,10 +150,13 @@ class DaskExecutor:
                     scheduler, set_as_default=False,
                     timeout=dask.config.get("distributed.comm.timeouts.connect"))
             else:
-                self.cluster = distributed.LocalCluster(
-                    n_workers=int(workers), threads_per_worker=1, processes=True,
-                    dashboard_address=":0" if dashboard else None,
-                    silence_logs=logging.CRITICAL)
+                import dask
+
+                with dask.config.set(QUIET_CLUSTER):
+                    self.cluster = distributed.LocalCluster(
+                        n_workers=int(workers), threads_per_worker=1, processes=True,
+                        dashboard_address=":0" if dashboard else None,
+                        silence_logs=logging.CRITICAL)
                 self.client = distributed.Client(self.cluster, set_as_default=False)
                 self.address = self.cluster.scheduler_address
         except (OSError, TimeoutError, ValueError) as exc:

@@ -100,46 +100,55 @@ def decided(record: dict) -> int:
     return int(sum(v[0].size for v in record["verdicts"].values()))
 
 
+def _copy_loop(x, r, counts, dst, X, R):
+    """Row i's first counts[i] samples of x (rows, L, n) and r (rows, L) to X, R from
+    dst[i]."""
+    n = x.shape[2]
+    for i in range(counts.shape[0]):
+        d = dst[i]
+        for k in range(counts[i]):
+            for j in range(n):
+                X[d + k, j] = x[i, k, j]
+            R[d + k] = r[i, k]
+
+
 def keep(record: dict) -> dict:
     """A Recorder's record as a worker keeps it until its pieces are encoded: every
-    trajectory's samples contiguous (``x`` (S, n), ``r`` (S,), trajectory ``tids[i]`` from
-    row ``start[i]``, its first sample index ``kfirst[i]``) and the :func:`shape`."""
+    trajectory's samples contiguous (``x`` (S, n), ``r`` (S,), trajectory ``tids[i]`` (sorted)
+    from row ``start[i]``, its first sample index ``kfirst[i]``) and the :func:`shape`."""
+    from roa_cli.jit import jitted
+
     chunks = record["chunks"]
-    order: dict[int, int] = {}
-    total: list[int] = []
-    for _, ids, counts, _, _ in chunks:
-        for t, c in zip(ids.tolist(), counts.tolist()):
-            i = order.setdefault(t, len(order))
-            if i == len(total):
-                total.append(0)
-            total[i] += c
-    for v in record["verdicts"].values():   # decided without samples
-        for t in v[0].tolist():
-            if order.setdefault(t, len(order)) == len(total):
-                total.append(0)
-    total_ = np.array(total, dtype=np.int64)
-    start = np.cumsum(total_) - total_
+    decided = [v[0] for v in record["verdicts"].values()]
+    row_ids = [c[1] for c in chunks]
+    tids = np.unique(np.concatenate(row_ids + decided + [np.zeros(0, dtype=np.int64)]))
+    sizes = [c[1].size for c in chunks]
+    tix = np.searchsorted(tids, np.concatenate(row_ids)) if chunks else np.zeros(0, int)
+    counts = np.concatenate([c[2] for c in chunks]) if chunks else np.zeros(0, np.int64)
+    k0 = np.repeat(np.array([c[0] for c in chunks], dtype=np.int64), sizes)
+    has = counts > 0
+    total = np.bincount(tix[has], weights=counts[has], minlength=tids.size).astype(np.int64)
+    kfirst = np.full(tids.size, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(kfirst, tix[has], k0[has])
+    kend = np.zeros(tids.size, dtype=np.int64)
+    np.maximum.at(kend, tix[has], k0[has] + counts[has])
+    kfirst[total == 0] = -1
+    if np.any((total > 0) & (kend - kfirst != total)):
+        raise ValueError("internal: a trajectory's chunks are not contiguous")
+    start = np.cumsum(total) - total
+    dst = start[tix] + (k0 - kfirst[tix])
     n = chunks[0][3].shape[2] if chunks else 0
-    x, r = np.empty((int(total_.sum()), n)), np.empty(int(total_.sum()))
-    at = start.copy()
-    kfirst = np.full(total_.size, -1, dtype=np.int64)
-    knext = np.zeros(total_.size, dtype=np.int64)
-    for k0, ids, counts, cx, cr in chunks:
-        for row, (t, c) in enumerate(zip(ids.tolist(), counts.tolist())):
-            if c <= 0:
-                continue
-            i = order[t]
-            if kfirst[i] < 0:
-                kfirst[i] = knext[i] = k0
-            if knext[i] != k0:
-                raise ValueError("internal: a trajectory's chunks are not contiguous")
-            x[at[i]:at[i] + c], r[at[i]:at[i] + c] = cx[row, :c], cr[row, :c]
-            at[i] += c
-            knext[i] += c
-    tids = np.fromiter(order, np.int64, len(order))
+    x, r = np.empty((int(total.sum()), n)), np.empty(int(total.sum()))
+    copy = jitted(_copy_loop) or _copy_loop
+    at = 0
+    for (_, _, c, cx, cr), size in zip(chunks, sizes):
+        rows = slice(at, at + size)
+        copy(np.ascontiguousarray(cx), np.ascontiguousarray(cr), np.maximum(c, 0), dst[rows],
+             x, r)
+        at += size
     return {"x": x, "r": r, "tids": tids, "start": start, "kfirst": kfirst,
             "shape": {"chunks": [c[:3] for c in chunks], "verdicts": record["verdicts"],
-                      "tally": (tids, total_) + _minima(r, start, total_, kfirst)}}
+                      "tally": (tids, total) + _minima(r, start, total, kfirst)}}
 
 
 def _minima(r, start, total, kfirst):
@@ -167,8 +176,7 @@ def encode_kept(kept: dict, tids, k0, counts, quanta, rel, breaks, dt):
     from roa_cli.store import pieces
 
     tids = np.asarray(tids, dtype=np.int64)
-    pos = np.searchsorted(kept["tids"], tids, sorter=np.argsort(kept["tids"]))
-    idx = np.argsort(kept["tids"])[pos]
+    idx = np.searchsorted(kept["tids"], tids)
     starts = kept["start"][idx] + (np.asarray(k0, dtype=np.int64) - kept["kfirst"][idx])
     return pieces.encode(kept["x"], kept["r"], starts, tids, k0, counts, quanta, rel, breaks,
                          dt)
