@@ -2,16 +2,18 @@
 strong scaling, and the model for larger clusters (docs/benchmarks.md, Cluster).
 
     python bench/cluster.py overhead        # per-task costs on a local cluster of 2 workers
-    python bench/cluster.py scaling [N]     # W3 at N x N (default 101): in-process 2 threads,
-                                            #   --workers 1, --workers 2, in alternated pairs
+    python bench/cluster.py scaling [N]     # W3 at N x N (default 201): --workers 2 against
+                                            #   in-process (2 threads), --workers 1 against
+                                            #   --workers 2, whole commands, alternated pairs
     python bench/cluster.py model           # the model of 8, 64, 512 workers from the above
 
-``overhead`` measures, on the swing study's W3 grid (constant family, t_end 2000):
+``overhead`` measures, on rows of the swing study's W3 grid (constant family, t_end 2000):
 - the scheduler's round trip per task: 400 tasks that return at once, submitted together;
-- a task's fixed cost on a worker: integrate() of one row with t_end = 0.5;
-- the kernel time per trajectory: tasks of TASK_ROWS grid rows, timed on the worker;
-- the client's cost per trajectory: merge + replay of the records into a trajectory set,
-  its flush included, and the bytes a record takes (pickled).
+- a task's fixed cost on a worker: simulate_kept of one row with t_end = 0.5;
+- per trajectory on a worker: the simulation into a kept record, and the encoding of its
+  pieces (tasks of 128 rows);
+- per trajectory on the client: cutting the pieces from the shapes, appending the encoded
+  pieces, the verdicts and the flush; and the bytes the client receives (pickled).
 Results go to results/cluster-latest.json; ``model`` reads them.
 """
 
@@ -50,98 +52,124 @@ def _noop(x):
 
 
 def _timed_task(recipe, options, table, ids):
+    """simulate_kept on the worker: (seconds, CPU seconds, the kept record)."""
     from roa_cli.cluster import dask as cd
 
-    t0 = time.perf_counter()
-    out = cd.simulate(recipe, options, table, ids, None, 1)
-    return time.perf_counter() - t0, out
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = cd.simulate_kept(recipe, options, table, ids, None, 1)
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
-def overhead(rows_per_task: int = 128, tasks: int = 8) -> dict:
-    import h5py
+def _timed_encode(kept, *args):
+    from roa_cli.cluster import record
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = record.encode_kept(kept, *args)
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
+def _timed_shape(timed):
+    from roa_cli.cluster import record
+
+    return timed[0], timed[1], record.shape(timed[2])
+
+
+def _third(timed):
+    return timed[2]
+
+
+def _grid_rows(n_rows: int):
+    """(context, recipe, family, P): n_rows points of the 201 x 201 W3 grid, spread over it."""
     import numpy as np
 
     from roa_cli.cluster import Recipe
-    from roa_cli.cluster import record
-    from roa_cli.cluster.dask import TASK_ROWS, DaskExecutor
     from roa_cli.scan import scheme
     from roa_cli.scan.run import ScanContext
-    from roa_cli.store.trajectories import TrajectorySet
     from roa_cli.study.load import load_study
 
-    rows_per_task = rows_per_task or TASK_ROWS
     st = load_study(str(SWING))
     ctx = ScanContext.build(st, ["constant"])
-    recipe = Recipe.of(st, ["constant"])
     fam = ctx.families[0]
     P = scheme.grid_points({"p1": (-1.5, 1.5, 201), "p2": (-1.5, 1.5, 201)}, fam.params)
-    rng = np.random.default_rng(0)
-    pick = rng.choice(P.shape[0], rows_per_task * tasks, replace=False)
-    P = P[np.sort(pick)]
+    pick = np.random.default_rng(0).choice(P.shape[0], n_rows, replace=False)
+    return ctx, Recipe.of(st, ["constant"]), fam, P[np.sort(pick)]
+
+
+def overhead(rows_per_task: int = 128, tasks: int = 8) -> dict:
+    """The costs of the model (module docstring), on a local cluster of 2 workers."""
+    import dataclasses
+
+    import h5py
+    import numpy as np
+
+    from roa_cli.cluster import record
+    from roa_cli.cluster.dask import DaskExecutor
+    from roa_cli.store.trajectories import TrajectorySet
+
+    ctx, recipe, fam, P = _grid_rows(rows_per_task * tasks)
     ex = DaskExecutor(workers=2)
     c = ex.client
-    out = {"rows_per_task": rows_per_task, "tasks": tasks}
+    out = {"rows_per_task": rows_per_task, "tasks": tasks,
+           "load_average_before": os.getloadavg()[0]}
     try:
         c.submit(_noop, 0).result()
-        futs = c.map(_noop, range(400), pure=False)
+        c.gather(c.map(_noop, range(400), pure=False))
         t0 = time.perf_counter()
-        futs = c.map(_noop, range(400, 800), pure=False)
-        c.gather(futs)
+        c.gather(c.map(_noop, range(400, 800), pure=False))
         out["scheduler_round_trip_ms"] = (time.perf_counter() - t0) / 400 * 1e3
         rf = ex._recipe_future(recipe)
         tiny = fam.table(P[:1], nodes_per_unit=ctx.nodes_per_unit[0])
-        import dataclasses
         short = dataclasses.replace(ctx.options, t_end=0.5)
-        for w in range(2):                   # build the context and compile on both workers
+        for _ in range(2):                   # build the context and compile on both workers
             c.submit(_timed_task, rf, short, tiny, np.arange(1), pure=False).result()
-        t0 = time.perf_counter()
-        fs = [c.submit(_timed_task, rf, short, tiny, np.arange(1), pure=False)
-              for _ in range(40)]
-        res = c.gather(fs)
+        res = c.gather([c.submit(_timed_task, rf, short, tiny, np.arange(1), pure=False)
+                        for _ in range(40)])
         out["fixed_task_ms_on_worker"] = 1e3 * float(np.median([r[0] for r in res]))
-        out["fixed_task_ms_round_trip"] = (time.perf_counter() - t0) / 40 * 1e3
         tables = [fam.table(P[i * rows_per_task:(i + 1) * rows_per_task],
                             nodes_per_unit=ctx.nodes_per_unit[0]) for i in range(tasks)]
         t0 = time.perf_counter()
-        fs = [c.submit(_timed_task, rf, ctx.options, tables[i],
-                       np.arange(i * rows_per_task, (i + 1) * rows_per_task), pure=False)
-              for i in range(tasks)]
-        res = c.gather(fs)
-        wall = time.perf_counter() - t0
-        kernel = [r[0] for r in res]
-        recs = [r[1] for r in res]
-        out["kernel_ms_per_trajectory"] = 1e3 * sum(kernel) / (rows_per_task * tasks)
-        out["task_seconds_median"] = float(np.median(kernel))
-        out["two_worker_wall_seconds"] = wall
-        sizes = [len(pickle.dumps(r, protocol=5)) for r in recs]
-        out["record_bytes_per_trajectory"] = sum(sizes) / (rows_per_task * tasks)
-        samples = sum(int(ch[2].sum()) for r in recs for ch in r["chunks"])
-        out["samples_per_trajectory"] = samples / (rows_per_task * tasks)
+        kept = [c.submit(_timed_task, rf, ctx.options, tables[i],
+                         np.arange(i * rows_per_task, (i + 1) * rows_per_task), pure=False)
+                for i in range(tasks)]
+        shapes = c.gather([c.submit(_timed_shape, f, pure=False) for f in kept])
+        kept = [c.submit(_third, f, pure=False) for f in kept]
+        n = rows_per_task * tasks
+        out["kernel_ms_per_trajectory"] = 1e3 * sum(s[0] for s in shapes) / n
+        out["kernel_cpu_ms_per_trajectory"] = 1e3 * sum(s[1] for s in shapes) / n
+        out["task_seconds_median"] = float(np.median([s[0] for s in shapes]))
+        shapes = [s[2] for s in shapes]
+        out["samples_per_trajectory"] = float(sum(int(s["tally"][1].sum())
+                                                  for s in shapes)) / n
         with tempfile.TemporaryDirectory() as work:
-            with h5py.File(os.path.join(work, "replay.h5"), "w") as f:
+            with h5py.File(os.path.join(work, "append.h5"), "w") as f:
                 ts = TrajectorySet.for_system(f.require_group("set"), ctx.system,
                                               ctx.options, fam.params)
-                ids = np.arange(rows_per_task * tasks)
-                ts.expect(ids, P, fam.norms(P, ctx.norm), np.zeros(ids.size),
-                          np.full(ids.size, -1), np.zeros(ids.size),
-                          np.full(ids.size, np.nan))
-                record.replay(record.merge([recs[0]]), ts)      # warm: compiled helpers loaded
+                ids = np.arange(n)
+                ts.expect(ids, P, fam.norms(P, ctx.norm), np.zeros(n), np.full(n, -1),
+                          np.zeros(n), np.full(n, np.nan))
+                t0, c0 = time.perf_counter(), time.process_time()
+                calls, planned = record.cut(shapes)
+                t_cut, c_cut = time.perf_counter() - t0, time.process_time() - c0
+                enc = c.gather([c.submit(_timed_encode, k, *p, ts.quanta, ts.rel, ts.breaks,
+                                         ts.dt, pure=False) for k, p in zip(kept, planned)])
+                out["encode_ms_per_trajectory"] = 1e3 * sum(e[0] for e in enc) / n
+                out["encode_cpu_ms_per_trajectory"] = 1e3 * sum(e[1] for e in enc) / n
+                enc = [e[2] for e in enc]
+                out["bytes_to_client_per_trajectory"] = sum(
+                    len(pickle.dumps(x, protocol=5)) for x in shapes + enc) / n
+                t0, c0 = time.perf_counter(), time.process_time()
+                record.finish(ts, shapes, enc, calls)
                 ts.flush()
-                t0 = time.perf_counter()
-                merged = [record.merge([r]) for r in recs[1:]]
-                t1 = time.perf_counter()
-                for calls in merged:
-                    record.replay(calls, ts)
-                ts.flush()
-                t2 = time.perf_counter()
-                n_timed = ids.size - rows_per_task
-                out["client_merge_ms_per_trajectory"] = (t1 - t0) / n_timed * 1e3
-                out["client_sink_ms_per_trajectory"] = (t2 - t1) / n_timed * 1e3
-                out["client_ms_per_trajectory"] = (t2 - t0) / n_timed * 1e3
+                out["client_ms_per_trajectory"] = (time.perf_counter() - t0 + t_cut) / n * 1e3
+                out["client_cpu_ms_per_trajectory"] = ((time.process_time() - c0 + c_cut)
+                                                       / n * 1e3)
+                out["client_cut_ms_per_trajectory"] = t_cut / n * 1e3
     finally:
         ex.close()
-    out["overhead_share_at_task_rows"] = (out["scheduler_round_trip_ms"]
-                                          / (out["task_seconds_median"] * 1e3))
+    out["tasks_per_batch"] = 3                # simulate, shape, encode
+    out["overhead_share_at_task_rows"] = (3 * out["scheduler_round_trip_ms"] / rows_per_task
+                                          / (out["kernel_cpu_ms_per_trajectory"]
+                                             + out["encode_cpu_ms_per_trajectory"]))
     out["load_average"] = os.getloadavg()[0]
     _save("overhead", out)
     return out
@@ -194,24 +222,43 @@ def scaling(n: int = 201, pairs: int = 3) -> dict:
     return res
 
 
-def model(workers=(8, 64, 512), trajectories: int = 10 ** 6) -> dict:
-    """Throughput of a random scheme of ``trajectories`` on W workers from the measured
-    costs: the workers give W / (kernel + fixed) trajectories per second, the client takes
-    at most 1 / client, the scheduler 1 / round trip tasks per second (times rows per task);
-    the slowest of the three sets the wall."""
+def _tasks(batch: int, threads: int) -> int:
+    """Tasks of a batch of ``batch`` rows on ``threads`` worker threads (DaskExecutor._cuts)."""
+    import math
+
+    from roa_cli.cluster.dask import MIN_TASK_ROWS, TASK_ROWS
+
+    return max(math.ceil(batch / TASK_ROWS), min(threads, max(1, batch // MIN_TASK_ROWS)))
+
+
+def model(workers=(8, 64, 512), trajectories: int = 10 ** 6, batches=(2048, 65536)) -> dict:
+    """A random scheme of ``trajectories`` on W single-threaded workers, scan.batch B rows a
+    round, from the measured costs. A round is cut into T tasks (DaskExecutor._cuts) of
+    R = B / T rows; two rounds are in flight (the next one runs while the client writes
+    this one), so min(W, 2 T) workers are busy, each at 1 / (kernel + encode + fixed / R)
+    trajectories a second. The client takes 1 / client (cut, append, verdicts, flush) and the
+    scheduler R / (3 round trips) (three tasks per R rows: simulate, shape, encode); the
+    slowest of the three sets the wall. Worker and client costs are CPU seconds (a process
+    with a core of its own), the scheduler's round trip is wall time (on this shared machine
+    an overestimate)."""
     o = _load()["overhead"]
-    k = o["kernel_ms_per_trajectory"] / 1e3
-    rows = o["rows_per_task"]
-    fixed = o["fixed_task_ms_on_worker"] / 1e3 / rows
-    client = o["client_ms_per_trajectory"] / 1e3
-    sched = o["scheduler_round_trip_ms"] / 1e3 / rows
+    k = (o["kernel_cpu_ms_per_trajectory"] + o["encode_cpu_ms_per_trajectory"]) / 1e3
+    fixed = o["fixed_task_ms_on_worker"] / 1e3
+    client = o["client_cpu_ms_per_trajectory"] / 1e3
+    trip = o["scheduler_round_trip_ms"] / 1e3
     out = {}
-    for w in workers:
-        rates = {"workers": w / (k + fixed), "client": 1 / client, "scheduler": 1 / sched}
-        limit = min(rates, key=rates.get)
-        out[str(w)] = {"rates_per_s": rates, "bottleneck": limit,
-                       "hours": trajectories / rates[limit] / 3600,
-                       "client_MB_per_s": rates[limit] * o["record_bytes_per_trajectory"] / 1e6}
+    for B in batches:
+        for w in workers:
+            T = _tasks(B, w)
+            R = B / T
+            rates = {"workers": min(w, 2 * T) / (k + fixed / R), "client": 1 / client,
+                     "scheduler": R / (o["tasks_per_batch"] * trip)}
+            limit = min(rates, key=rates.get)
+            out[f"{w}@{B}"] = {"workers": w, "batch": B, "rows_per_task": R,
+                               "rates_per_s": rates, "bottleneck": limit,
+                               "hours": trajectories / rates[limit] / 3600,
+                               "client_MB_per_s": rates[limit]
+                               * o["bytes_to_client_per_trajectory"] / 1e6}
     _save("model", out)
     return out
 
@@ -220,83 +267,106 @@ def _f(v, spec=".3g") -> str:
     return "-" if v is None else format(v, spec)
 
 
+def _quiet_reading(sc: dict) -> list[str]:
+    """What the CPU seconds say a quiet 2-core machine would show: a run that keeps both
+    cores busy takes its CPU seconds / 2, one worker keeps one core busy (the client needs
+    little of the other)."""
+    import numpy as np
+
+    one, two = sc.get("workers1_vs_workers2", {}), sc.get("workers2_vs_inprocess", {})
+    if "workers1_cpu" not in one or "inprocess_cpu" not in two:
+        return []
+    c1 = float(np.median(one["workers1_cpu"]))
+    c2 = float(np.median(one["workers2_cpu"] + two["workers2_cpu"]))
+    ci = float(np.median(two["inprocess_cpu"]))
+    return [f"CPU-bound reading for a quiet machine: `--workers 1` about {c1:.0f} s (one "
+            f"core), `--workers 2` about {c2 / 2:.0f} s ({c2:.0f} CPU seconds on 2 cores), "
+            f"the in-process run about {ci / 2:.0f} s ({ci:.0f} CPU seconds on 2 threads): "
+            f"at best {2 * c1 / c2:.2f}x from 1 to 2 workers, and 2 workers at "
+            f"{c2 / ci:.2f} times the in-process run; worker start-up (serial, a few "
+            f"seconds) and the last tasks' imbalance come on top.", ""]
+
+
 def render_section(data: dict) -> list[str]:
     """The Cluster section of docs/benchmarks.md from results/cluster-latest.json."""
     lines = ["## Cluster: the dask executor (bench/cluster.py)", ""]
     o = data.get("overhead")
     if o:
+        R = o["rows_per_task"]
+        cpu = o["kernel_cpu_ms_per_trajectory"] + o["encode_cpu_ms_per_trajectory"]
         lines += [
-            f"Local cluster of 2 single-threaded worker processes, swing W3 grid rows "
-            f"(constant family, t_end 2000), tasks of {o['rows_per_task']} rows; load "
-            f"average {_f(o.get('load_average'), '.1f')} on the 2 cores while measured.", "",
+            f"Local cluster of 2 single-threaded worker processes, rows of the W3 grid "
+            f"(constant family, t_end 2000), tasks of {R} rows; load average "
+            f"{_f(o.get('load_average_before'), '.1f')} to {_f(o.get('load_average'), '.1f')} "
+            f"on the 2 cores while measured (worker times are wall seconds on a worker; "
+            f"their CPU seconds in brackets).", "",
             "| cost | value |", "| --- | --- |",
             f"| scheduler round trip per task (400 empty tasks at once) | "
             f"{_f(o['scheduler_round_trip_ms'])} ms |",
-            f"| fixed cost of a task on the worker (integrate of 1 row, t_end 0.5) | "
+            f"| fixed cost of a task on the worker (1 row, t_end 0.5) | "
             f"{_f(o['fixed_task_ms_on_worker'])} ms |",
-            f"| kernel time per trajectory (1 numba thread) | "
-            f"{_f(o['kernel_ms_per_trajectory'])} ms |",
-            f"| a task of {o['rows_per_task']} rows (median) | "
-            f"{_f(o['task_seconds_median'])} s |",
-            f"| scheduler cost / task time | {_f(100 * o['overhead_share_at_task_rows'])} % |",
+            f"| worker: simulation and keep per trajectory | "
+            f"{_f(o['kernel_ms_per_trajectory'])} ms "
+            f"({_f(o.get('kernel_cpu_ms_per_trajectory'))} ms) |",
+            f"| worker: encoding per trajectory | {_f(o['encode_ms_per_trajectory'])} ms "
+            f"({_f(o.get('encode_cpu_ms_per_trajectory'))} ms) |",
+            f"| a task of {R} rows (median) | {_f(o['task_seconds_median'])} s |",
+            f"| scheduler cost (3 tasks: simulate, shape, encode) / CPU time of the rows | "
+            f"{_f(100 * o['overhead_share_at_task_rows'])} % |",
+            f"| rows a task needs for a 1 % scheduler share (3 round trips against the "
+            f"CPU time of its rows) | {_f(300 * o['scheduler_round_trip_ms'] / cpu, '.0f')} |",
             f"| samples per trajectory | {_f(o['samples_per_trajectory'], '.0f')} |",
-            f"| record sent back per trajectory | "
-            f"{_f(o['record_bytes_per_trajectory'] / 1e3, '.0f')} kB |",
-            f"| client: merge per trajectory | "
-            f"{_f(o.get('client_merge_ms_per_trajectory'))} ms |",
-            f"| client: sink (stage, encode, write) per trajectory | "
-            f"{_f(o.get('client_sink_ms_per_trajectory'))} ms |", ""]
+            f"| sent to the client per trajectory (shape and encoded pieces) | "
+            f"{_f(o['bytes_to_client_per_trajectory'] / 1e3)} kB |",
+            f"| client per trajectory (cut the pieces, append, verdicts, flush) | "
+            f"{_f(o['client_ms_per_trajectory'])} ms "
+            f"({_f(o.get('client_cpu_ms_per_trajectory'))} ms) |", ""]
     for key in sorted(k for k in data if k.startswith("scaling_")):
         sc = data[key]
         n = sc["grid"]
-        load = sc.get("load_average")
-        lines += [f"Strong scaling, W3 at {n} x {n} (`roa scan ... --scheme grid`, whole "
-                  f"commands, alternated pairs, {sc['pairs']} pairs, median of the ratios"
-                  + (f"; load average {load[0]:g} to {load[-1]:g} on the 2 cores from other "
-                     f"work, so W3 itself, 201 x 201, did not fit" if load else "") + "):",
-                  ""]
+        load = sc.get("load_average") or []
+        lines += [f"Strong scaling, W3 at {n} x {n} (`roa scan studies/swing.yaml --families "
+                  f"constant --scheme grid --grid p1=-1.5:1.5:{n} --grid p2=-1.5:1.5:{n}`), "
+                  f"whole commands in alternated pairs, {sc['pairs']} pairs, median of the "
+                  f"pair ratios; CPU seconds include the worker processes"
+                  + (f"; load average {min(load):.1f} to {max(load):.1f} on the 2 cores from "
+                     f"other work" if load else "") + ":", ""]
         for name, res in sc.items():
-            if isinstance(res, dict):
-                walls = ", ".join(f"{k} {min(v):.1f}-{max(v):.1f} s"
-                                  for k, v in res.items() if isinstance(v, list))
-                lines.append(f"- {name.replace('_vs_', ' / ')}: ratio "
-                             f"{res['ratio_median']:.2f} ({walls})")
-        lines.append("")
-    if o and o.get("client_ms_per_trajectory"):
-        k, c = o["kernel_ms_per_trajectory"], o["client_ms_per_trajectory"]
-        lines += [
-            f"Reading: the client writes every trajectory itself (merge, then the trajectory "
-            f"set's staging, encoding and HDF5 writes), {c:.2g} ms per trajectory here against "
-            f"{k:.2g} ms of kernel per trajectory on one worker core, so the client keeps up "
-            f"with about {k / c:.1f} worker cores. Beyond that, more workers only wait for the "
-            f"client. The in-process run pays the same sink cost on the same cores, which is "
-            f"why the local cluster cannot beat it on this 2-core machine and why `--workers "
-            f"2` is far from twice `--workers 1` (the client needs a core as well). The "
-            f"scheduler's cost per task is small against a task of "
-            f"{o['rows_per_task']} rows, and it stays small until the client is many times "
-            f"faster. The cluster scales when the workers send encoded samples (the codec's "
-            f"pieces) instead of float64 samples, and the client only appends them; that "
-            f"needs a store API (a worker-side encoder and an append of encoded pieces), not "
-            f"written yet.", ""]
+            if not isinstance(res, dict):
+                continue
+            walls = ", ".join(f"{k} {min(v):.1f}-{max(v):.1f} s"
+                              for k, v in res.items() if isinstance(v, list)
+                              and not k.endswith("_cpu"))
+            cpus = ", ".join(f"{k[:-4]} {min(v):.1f}-{max(v):.1f} s"
+                             for k, v in res.items() if isinstance(v, list)
+                             and k.endswith("_cpu"))
+            cpu = res.get("cpu_ratio_median")
+            lines.append(f"- {name.replace('_vs_', ' / ')}: wall ratio "
+                         f"{res['ratio_median']:.2f} ({walls})"
+                         + (f"; CPU ratio {cpu:.2f} ({cpus})" if cpu is not None else ""))
+        lines += [""] + _quiet_reading(sc)
     m = data.get("model")
-    if m:
-        lines += ["Model, 10^6 trajectories of this kind (rates in trajectories per second):",
-                  "", "| workers | workers' rate | client's rate | scheduler's rate | "
-                  "bottleneck | hours | client ingest MB/s |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]
-        for w, row in sorted(m.items(), key=lambda kv: int(kv[0])):
+    if m and o:
+        lines += [f"Model, a random scheme of 10^6 such trajectories on W single-threaded "
+                  f"workers (rates in trajectories per second; bench/cluster.py model; "
+                  f"scan.batch B rows a round):", "",
+                  "| workers | B | rows per task | workers' rate | client's rate | "
+                  "scheduler's rate | bottleneck | hours | client ingest MB/s |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for _, row in sorted(m.items(), key=lambda kv: (kv[1]["batch"], kv[1]["workers"])):
             r = row["rates_per_s"]
-            lines.append(f"| {w} | {r['workers']:.0f} | {r['client']:.0f} | "
-                         f"{r['scheduler']:.0f} | {row['bottleneck']} | {row['hours']:.2f} | "
-                         f"{row['client_MB_per_s']:.0f} |")
+            lines.append(f"| {row['workers']} | {row['batch']} | {row['rows_per_task']:.0f} | "
+                         f"{r['workers']:.0f} | {r['client']:.0f} | {r['scheduler']:.0f} | "
+                         f"{row['bottleneck']} | {row['hours']:.2f} | "
+                         f"{row['client_MB_per_s']:.1f} |")
         lines.append("")
     return lines
 
 
 def main(argv=None) -> None:
-    """``make bench``'s part: overhead, scaling on a 61 x 61 grid, the model."""
+    """``make bench``'s part: overhead, scaling on W3's 201 x 201 grid, the model."""
     overhead()
-    scaling(int((argv or ["61"])[0]))
+    scaling(int((argv or ["201"])[0]))
     model()
 
 
@@ -305,7 +375,7 @@ if __name__ == "__main__":
     if what == "overhead":
         print(json.dumps(overhead(), indent=1))
     elif what == "scaling":
-        print(json.dumps(scaling(int(sys.argv[2]) if len(sys.argv) > 2 else 101), indent=1))
+        print(json.dumps(scaling(int(sys.argv[2]) if len(sys.argv) > 2 else 201), indent=1))
     elif what == "model":
         print(json.dumps(model(), indent=1))
     else:
