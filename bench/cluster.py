@@ -114,9 +114,11 @@ def overhead(rows_per_task: int = 128, tasks: int = 8) -> dict:
     try:
         c.submit(_noop, 0).result()
         c.gather(c.map(_noop, range(400), pure=False))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         c.gather(c.map(_noop, range(400, 800), pure=False))
         out["scheduler_round_trip_ms"] = (time.perf_counter() - t0) / 400 * 1e3
+        # the local scheduler runs in this process: its CPU (and the client's) per task
+        out["scheduler_cpu_ms_per_task"] = (time.process_time() - c0) / 400 * 1e3
         rf = ex._recipe_future(recipe)
         tiny = fam.table(P[:1], nodes_per_unit=ctx.nodes_per_unit[0])
         short = dataclasses.replace(ctx.options, t_end=0.5)
@@ -167,7 +169,7 @@ def overhead(rows_per_task: int = 128, tasks: int = 8) -> dict:
     finally:
         ex.close()
     out["tasks_per_batch"] = 3                # simulate, shape, encode
-    out["overhead_share_at_task_rows"] = (3 * out["scheduler_round_trip_ms"] / rows_per_task
+    out["overhead_share_at_task_rows"] = (3 * out["scheduler_cpu_ms_per_task"] / rows_per_task
                                           / (out["kernel_cpu_ms_per_trajectory"]
                                              + out["encode_cpu_ms_per_trajectory"]))
     out["load_average"] = os.getloadavg()[0]
@@ -200,24 +202,40 @@ def _one(n: int, how: str) -> tuple[float, float]:
 
 
 def scaling(n: int = 201, pairs: int = 3) -> dict:
-    """Whole commands, in alternated pairs (A B A B ...): 2 local workers against the
-    in-process run (2 numba threads), and 1 against 2 workers; wall and CPU seconds, the
-    ratios pair by pair, their medians kept, and the load average before and after."""
+    """Whole commands in alternated pairs: 2 local workers against the in-process run (2
+    numba threads), then 1 against 2 workers; with pairs=1 the run sequence is in-process,
+    2 workers, 1 worker (each pair adjacent, the 2-worker run shared). Wall and CPU seconds,
+    the pair ratios and their medians, the load average between runs; saved after each
+    run."""
     import numpy as np
 
+    if pairs == 1:
+        seq = [("inprocess", "workers2"), ("workers2", "workers1")]
+    else:
+        seq = [("workers2", "inprocess")] * pairs + [("workers1", "workers2")] * pairs
     res = {"grid": n, "pairs": pairs, "load_average": [os.getloadavg()[0]]}
+    runs: dict[str, list] = {}
+    order = []
+    for pair in seq:
+        for how in pair:
+            if pairs == 1 and order and how == order[-1]:
+                continue                     # the shared 2-worker run
+            runs.setdefault(how, []).append(_one(n, how))
+            order.append(how)
+            res["load_average"].append(os.getloadavg()[0])
+            res["runs"] = {k: [list(v) for v in vals] for k, vals in runs.items()}
+            res["order"] = order
+            _save(f"scaling_{n}", res)
     for a, b in (("workers2", "inprocess"), ("workers1", "workers2")):
-        runs = {a: [], b: []}
-        for _ in range(pairs):
-            for how in (a, b):
-                runs[how].append(_one(n, how))
-        wa, wb = (np.array([w for w, _ in runs[k]]) for k in (a, b))
-        ca, cb = (np.array([c for _, c in runs[k]]) for k in (a, b))
+        m = min(len(runs.get(a, [])), len(runs.get(b, [])))
+        if m == 0:
+            continue
+        wa, wb = (np.array([w for w, _ in runs[k][:m]]) for k in (a, b))
+        ca, cb = (np.array([c for _, c in runs[k][:m]]) for k in (a, b))
         res[f"{a}_vs_{b}"] = {a: wa.tolist(), b: wb.tolist(), f"{a}_cpu": ca.tolist(),
                               f"{b}_cpu": cb.tolist(),
                               "ratio_median": float(np.median(wa / wb)),
                               "cpu_ratio_median": float(np.median(ca / cb))}
-        res["load_average"].append(os.getloadavg()[0])
     _save(f"scaling_{n}", res)
     return res
 
@@ -238,14 +256,14 @@ def model(workers=(8, 64, 512), trajectories: int = 10 ** 6, batches=(2048, 6553
     this one), so min(W, 2 T) workers are busy, each at 1 / (kernel + encode + fixed / R)
     trajectories a second. The client takes 1 / client (cut, append, verdicts, flush) and the
     scheduler R / (3 round trips) (three tasks per R rows: simulate, shape, encode); the
-    slowest of the three sets the wall. Worker and client costs are CPU seconds (a process
-    with a core of its own), the scheduler's round trip is wall time (on this shared machine
-    an overestimate)."""
+    slowest of the three sets the wall. All costs are CPU seconds: each of the three is a
+    process with a core of its own (the scheduler's: client and scheduler CPU per task of the
+    local cluster, an upper bound)."""
     o = _load()["overhead"]
     k = (o["kernel_cpu_ms_per_trajectory"] + o["encode_cpu_ms_per_trajectory"]) / 1e3
     fixed = o["fixed_task_ms_on_worker"] / 1e3
     client = o["client_cpu_ms_per_trajectory"] / 1e3
-    trip = o["scheduler_round_trip_ms"] / 1e3
+    trip = o["scheduler_cpu_ms_per_task"] / 1e3
     out = {}
     for B in batches:
         for w in workers:
@@ -303,6 +321,8 @@ def render_section(data: dict) -> list[str]:
             "| cost | value |", "| --- | --- |",
             f"| scheduler round trip per task (400 empty tasks at once) | "
             f"{_f(o['scheduler_round_trip_ms'])} ms |",
+            f"| scheduler and client CPU per task (the same) | "
+            f"{_f(o.get('scheduler_cpu_ms_per_task'))} ms |",
             f"| fixed cost of a task on the worker (1 row, t_end 0.5) | "
             f"{_f(o['fixed_task_ms_on_worker'])} ms |",
             f"| worker: simulation and keep per trajectory | "
@@ -313,8 +333,9 @@ def render_section(data: dict) -> list[str]:
             f"| a task of {R} rows (median) | {_f(o['task_seconds_median'])} s |",
             f"| scheduler cost (3 tasks: simulate, shape, encode) / CPU time of the rows | "
             f"{_f(100 * o['overhead_share_at_task_rows'])} % |",
-            f"| rows a task needs for a 1 % scheduler share (3 round trips against the "
-            f"CPU time of its rows) | {_f(300 * o['scheduler_round_trip_ms'] / cpu, '.0f')} |",
+            f"| rows a task needs for a 1 % scheduler share (3 tasks' scheduler CPU against "
+            f"the CPU time of its rows) | "
+            f"{_f(300 * o['scheduler_cpu_ms_per_task'] / cpu, '.0f')} |",
             f"| samples per trajectory | {_f(o['samples_per_trajectory'], '.0f')} |",
             f"| sent to the client per trajectory (shape and encoded pieces) | "
             f"{_f(o['bytes_to_client_per_trajectory'] / 1e3)} kB |",
@@ -332,7 +353,7 @@ def render_section(data: dict) -> list[str]:
                   + (f"; load average {min(load):.1f} to {max(load):.1f} on the 2 cores from "
                      f"other work" if load else "") + ":", ""]
         for name, res in sc.items():
-            if not isinstance(res, dict):
+            if "_vs_" not in name:
                 continue
             walls = ", ".join(f"{k} {min(v):.1f}-{max(v):.1f} s"
                               for k, v in res.items() if isinstance(v, list)
@@ -351,16 +372,39 @@ def render_section(data: dict) -> list[str]:
                   f"workers (rates in trajectories per second; bench/cluster.py model; "
                   f"scan.batch B rows a round):", "",
                   "| workers | B | rows per task | workers' rate | client's rate | "
-                  "scheduler's rate | bottleneck | hours | client ingest MB/s |",
+                  "scheduler's rate | bottleneck | minutes | client ingest MB/s |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for _, row in sorted(m.items(), key=lambda kv: (kv[1]["batch"], kv[1]["workers"])):
             r = row["rates_per_s"]
             lines.append(f"| {row['workers']} | {row['batch']} | {row['rows_per_task']:.0f} | "
                          f"{r['workers']:.0f} | {r['client']:.0f} | {r['scheduler']:.0f} | "
-                         f"{row['bottleneck']} | {row['hours']:.2f} | "
+                         f"{row['bottleneck']} | {60 * row['hours']:.1f} | "
                          f"{row['client_MB_per_s']:.1f} |")
-        lines.append("")
+        lines += [""] + _model_reading(o)
     return lines
+
+
+def _model_reading(o: dict) -> list[str]:
+    """The model's reading in words, from the measured costs."""
+    k = o["kernel_cpu_ms_per_trajectory"] + o["encode_cpu_ms_per_trajectory"]
+    c = o["client_cpu_ms_per_trajectory"]
+    t = o.get("scheduler_cpu_ms_per_task")
+    if not t:
+        return []
+    mb = o["bytes_to_client_per_trajectory"] / 1e6 / (c / 1e3)
+    at128 = 128 / (3 * t) * k / 1e3 * 1e3
+    return [f"Reading: a worker spends {k:.2g} ms of CPU per trajectory (simulation, keep, "
+            f"encoding), the client {c:.2g} ms (cut, append, verdicts, flush), so one client "
+            f"keeps up with about {k / c:.0f} workers; beyond that the client is the limit "
+            f"at about {1e3 / c:.0f} trajectories a second, and it then receives "
+            f"{mb:.0f} MB/s of encoded pieces (a 1 Gbit/s link carries about 120 MB/s, so "
+            f"on such a network the link comes first). The scheduler spends {t:.2g} ms per "
+            f"task, three tasks per {o['rows_per_task']} rows: it keeps up with about "
+            f"{at128:.0f} workers at tasks of 128 rows. A random scheme's two rounds in "
+            f"flight must give every worker a task of that size: with scan.batch = 2048 "
+            f"more than 16 workers get smaller tasks (down to 8 rows) and the scheduler "
+            f"becomes the limit; a larger scan.batch (65536 in the table) keeps the tasks "
+            f"at 128 rows.", ""]
 
 
 def main(argv=None) -> None:

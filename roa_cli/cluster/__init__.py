@@ -5,9 +5,10 @@ The drivers (roa_cli.scan.run, roa_cli.secondary.verify, roa_cli.sweep) describe
 work as :class:`Batch` objects, the rows one ``integrate`` call takes in-process, each with
 its sink, and hand them to :func:`run_batches`. Without an executor that is the in-process
 loop, ``integrate`` after ``integrate`` in order. With a :class:`roa_cli.cluster.dask.DaskExecutor`
-the batches are split into tasks, simulated on the workers, and their sink calls are replayed
-here in batch order (roa_cli.cluster.record), so the client alone writes the run file, and
-writes what the in-process run writes.
+the batches are split into tasks, simulated on the workers, which also encode the samples
+into the trajectory sets' pieces; the client appends them and replays the verdicts here in
+batch order (roa_cli.cluster.record), so the client alone writes the run file, and writes
+what the in-process run writes.
 
 A :class:`Recipe` is what a worker needs to rebuild the system and norm (the study, the
 families, the solver overrides; the compiled system itself is not picklable): it goes to each

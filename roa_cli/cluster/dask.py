@@ -3,15 +3,19 @@
 A batch (the rows of one in-process ``integrate`` call) is cut first into the slices that
 ``integrate`` itself would take (solve._rows_that_fit), then each slice into contiguous tasks
 of about ``task_rows`` rows (at least one per worker thread when the slice has rows for it).
-A task runs :func:`simulate` on a worker: the context (system, norm) is built once per worker
-process from the :class:`roa_cli.cluster.Recipe` scattered to every worker, and the kernels
-are compiled once per process (numba's disk cache, roa_cli.expr.codegen, makes it a load on
-the next process of the same machine). The client waits for a batch's tasks in batch order,
-merges and replays their records into the batch's sink (roa_cli.cluster.record) while the
-workers go on with the later tasks.
+A task runs :func:`simulate_kept` on a worker: the context (system, norm) is built once per
+worker process from the :class:`roa_cli.cluster.Recipe` scattered to every worker, and the
+kernels are compiled once per process (numba's disk cache, roa_cli.expr.codegen, makes it a
+load on the next process of the same machine). Its samples stay on the worker; the client
+gathers the tasks' shapes in batch order, cuts the slice's pieces from them, has each task's
+pieces encoded next to its samples (a high-priority task) and appends the bytes to the
+batch's trajectory set (roa_cli.cluster.record.cut, finish; roa_cli.store.pieces) while the
+workers go on with the later tasks. A sink that is not a trajectory set gets the records of
+:func:`simulate` merged and replayed instead.
 
-Faults: a task whose worker dies is run again by the scheduler on another worker (its record
-is replayed once, from the run that finished); a task that kills ``allowed-failures`` workers,
+Faults: a task whose worker dies is run again by the scheduler on another worker (a kept
+record lost with it is computed again for its encoding; the client writes each task once,
+from the run that finished); a task that kills ``allowed-failures`` workers,
 a lost scheduler or an unreachable one is a ClusterError (exit 1, one line). Ctrl-C (and
 SIGTERM) are seen at the next poll while waiting (stop.checkpoint), as in-process at the
 next chunk.

@@ -9,6 +9,12 @@ chunk (the same k0), into the calls the engine makes for the whole batch in one 
 the sink hears exactly what it hears in-process and writes the same rows in the same order.
 This rests on batch invariance (a row's numbers never depend on its batch-mates,
 tests/dde/test_solve.py::test_batch_invariance).
+
+When the sink is a trajectory set the samples do not travel: the worker :func:`keep` s its
+record (each trajectory's samples together) and the client gathers only its :func:`shape`;
+:func:`cut` merges the shapes and cuts the pieces the set would cut (roa_cli.store.pieces),
+each task encodes its own (:func:`encode_kept`, on the worker), and :func:`finish` appends
+the bytes and hands the set the verdict calls in order.
 """
 
 from __future__ import annotations
