@@ -302,7 +302,9 @@ def _quiet_reading(sc: dict) -> list[str]:
             f"the in-process run about {ci / 2:.0f} s ({ci:.0f} CPU seconds on 2 threads): "
             f"at best {2 * c1 / c2:.2f}x from 1 to 2 workers, and 2 workers at "
             f"{c2 / ci:.2f} times the in-process run; worker start-up (serial, a few "
-            f"seconds) and the last tasks' imbalance come on top.", ""]
+            f"seconds) and the last tasks' imbalance come on top. The cluster's own "
+            f"bookkeeping (heartbeats, monitors, polls) costs CPU in proportion to wall "
+            f"time, so on a loaded machine its CPU seconds overstate a quiet run's.", ""]
 
 
 def render_section(data: dict) -> list[str]:

@@ -51,7 +51,9 @@ _KEEP = 4
 
 #: dask settings of a local cluster (docs/cluster.md): the workers' statistical profiler off
 #: and the monitors polled less often, so that the cluster's own bookkeeping takes little of
-#: the cores the workers share with the client
+#: the cores the workers share with the client. The nanny's MALLOC_TRIM_THRESHOLD_ is also
+#: left out of the workers' environment: setting it turns off glibc's adaptive mmap
+#: threshold, and every large sample buffer then costs fresh pages
 QUIET_CLUSTER = {"distributed.worker.profile.enabled": False,
                  "distributed.admin.tick.interval": "1s",
                  "distributed.admin.system-monitor.interval": "2s",
@@ -156,7 +158,10 @@ class DaskExecutor:
             else:
                 import dask
 
-                with dask.config.set(QUIET_CLUSTER):
+                environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+                environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+                with dask.config.set(QUIET_CLUSTER, **{
+                        "distributed.nanny.pre-spawn-environ": environ}):
                     self.cluster = distributed.LocalCluster(
                         n_workers=int(workers), threads_per_worker=1, processes=True,
                         dashboard_address=":0" if dashboard else None,
