@@ -353,7 +353,8 @@ def render_section(data: dict) -> list[str]:
                   f"whole commands in alternated pairs, {sc['pairs']} pairs, median of the "
                   f"pair ratios; CPU seconds include the worker processes"
                   + (f"; load average {min(load):.1f} to {max(load):.1f} on the 2 cores from "
-                     f"other work" if load else "") + ":", ""]
+                     f"other work" if load else "")
+                  + (f"; {sc['note']}" if sc.get("note") else "") + ":", ""]
         for name, res in sc.items():
             if "_vs_" not in name:
                 continue
