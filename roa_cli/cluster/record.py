@@ -184,8 +184,8 @@ def encode_kept(kept: dict, tids, k0, counts, quanta, rel, breaks, dt):
     tids = np.asarray(tids, dtype=np.int64)
     idx = np.searchsorted(kept["tids"], tids)
     starts = kept["start"][idx] + (np.asarray(k0, dtype=np.int64) - kept["kfirst"][idx])
-    return pieces.encode(kept["x"], kept["r"], starts, tids, k0, counts, quanta, rel, breaks,
-                         dt)
+    return pieces.encode(kept["x"], kept["r"], starts, tids, k0, counts, quanta=quanta, rel=rel,
+                         breaks=breaks, dt=dt)
 
 
 def cut(shapes: list[dict]):

@@ -105,7 +105,7 @@ class Encoded:
     data: np.ndarray
 
 
-def encode(x, r, starts, tids, k0, counts, quanta, rel, breaks, dt) -> Encoded:
+def encode(x, r, starts, tids, k0, counts, *, quanta, rel, breaks, dt) -> Encoded:
     """Encode the planned pieces (trajectory ``tids[p]``'s samples k0[p] .. k0[p] + counts[p]
     - 1, rows starts[p] .. of the states x (S, n) and r (S,)) as the set with ``quanta``,
     ``rel``, ``breaks`` and output step ``dt`` encodes them (TrajectorySet._write_blocks)."""
