@@ -180,24 +180,34 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
     loops of known length over known coefficients (unrolled, zero weights dropped) instead of
     loads from argument arrays, which halves the time per step (docs/engine.md, Compiled
     kernel). The rhs stays an argument (a function pointer): one compilation serves every
-    system of that shape and every parameter value. Returns the all-rows function for
-    :func:`prepare_kernel` to compile (numba's disk cache keys it by these constants)."""
+    system of that shape and every parameter value. With n = 0 (:data:`ANY_SIZE`) the
+    stepper is generic in the shape: n, K and the recorded states are read from the
+    arguments (Y, delays, hsel) at run time, so one compilation per tableau serves every
+    size; compile time then no longer grows with n (the unrolled loops do). Returns the
+    all-rows function for :func:`prepare_kernel` to compile (numba's disk cache keys it by
+    these constants)."""
     c, A, bw, ew, dense = (np.array(a, dtype=np.float64) for a in (c, A, bw, ew, dense))
-    hidx = np.array(hidx, dtype=np.int64)
+    GENERIC = int(n) == 0
+    HIDX = np.array(hidx if not GENERIC else (0,), dtype=np.int64)
     s = c.shape[0]
     nd = dense.shape[1]
-    nh = hidx.shape[0]      # the states that appear delayed: the only ones recorded
-    n = int(n)
-    K = int(K)
+    NH = HIDX.shape[0]      # the states that appear delayed: the only ones recorded
+    N_FIX = int(n)
+    K_FIX = int(K)
     adaptive = bool(adaptive)
     fsal = bool(fsal)
 
-    def advance_row(rhs, r, delays, div, bps, theta, tv, ts, ids,
+    def advance_row(rhs, r, delays, div, bps, theta, tv, ts, ids, hsel,
                     T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
                     ht0, hh, hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
                     hints):
         """Step row r until it passes t_chunk, is decided, or needs a larger record buffer
         (returns 1 then, with the row's state untouched since its last accepted step)."""
+        # the shape: compile-time constants, or (generic) the arguments' at run time
+        n = Y.shape[1] if GENERIC else N_FIX
+        K = delays.shape[0] if GENERIC else K_FIX
+        nh = hsel.shape[0] if GENERIC else NH
+        hidx = hsel if GENERIC else HIDX
         rtol, atol = fpar[F_RTOL], fpar[F_ATOL]
         safety, minf, maxf, expo = fpar[F_SAFETY], fpar[F_MINF], fpar[F_MAXF], fpar[F_EXPO]
         cap, tau_max, t_chunk, dt, h_fixed = (fpar[F_CAP], fpar[F_TAUMAX], fpar[F_TCHUNK],
@@ -459,15 +469,16 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
 # all rows
 
 
-def _advance_all(row, rhs, delays, div, bps, theta, tv, ts, ids,
+def _advance_all(row, rhs, delays, div, bps, theta, tv, ts, ids, hsel,
                  T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
-                 ht0, hh, hcoef, count, buf, fpar, ipar, s, n, nd):
+                 ht0, hh, hcoef, count, buf, fpar, ipar, s, nd):
     """Every running row (status 0, t < t_chunk) in parallel, each by ``row`` (the compiled
     advance_row of :func:`build_kernel`, a function pointer like the rhs: the parallel driver
     is compiled once per machine, the specialised row once per tableau and shape); returns how
     many rows paused for a larger record buffer. Rows are dealt round-robin to blocks; a
     block's scratch is allocated once."""
     R = T.shape[0]
+    n = Y.shape[1]
     K = delays.shape[0]
     nblk = ipar[I_BLOCKS]
     if nblk > R:
@@ -488,9 +499,9 @@ def _advance_all(row, rhs, delays, div, bps, theta, tv, ts, ids,
         for r in range(blk, R, nblk):
             if STATUS[r] != 0 or not (T[r] < t_chunk):
                 continue
-            need[blk] += row(rhs, r, delays, div, bps, theta, tv, ts, ids, T, H, Y, K1,
-                             FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL, ht0, hh,
-                             hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
+            need[blk] += row(rhs, r, delays, div, bps, theta, tv, ts, ids, hsel, T, H, Y,
+                             K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL, ht0,
+                             hh, hcoef, count, buf, fpar, ipar, Ks, y, yi, y1, coef, xd, kout,
                              hints)
     return need.sum()
 
@@ -504,9 +515,29 @@ def rhs_type():
     return _nbt.FunctionType(sig)
 
 
-def kernel_spec(tab, hidx, n: int, K: int) -> tuple:
+#: n = 0 in a kernel spec: the stepper that reads the shape at run time (build_kernel)
+ANY_SIZE = 0
+
+#: systems up to this many states get a stepper specialised to their shape (loops unrolled:
+#: faster per step, but compile time grows with n); larger ones share the generic stepper.
+#: The environment variable ROA_SPECIALISE_UP_TO overrides it (benchmarks).
+SPECIALISE_UP_TO = 2
+
+
+def specialised(n: int) -> bool:
+    """Whether a system of n states gets a stepper compiled for its shape."""
+    limit = os.environ.get("ROA_SPECIALISE_UP_TO")
+    return int(n) <= (SPECIALISE_UP_TO if limit is None else int(limit))
+
+
+def kernel_spec(tab, hidx, n: int, K: int, generic: bool | None = None) -> tuple:
     """What a compiled kernel is specialised to (the arguments of :func:`build_kernel`), as a
-    hashable tuple: the tableau's coefficients, the recorded states, n and K."""
+    hashable tuple: the tableau's coefficients, the recorded states, n and K; for a generic
+    stepper (``generic``, default: n above :data:`SPECIALISE_UP_TO`) no shape: (), 0, 0."""
+    if generic is None:
+        generic = not specialised(n)
+    if generic:
+        hidx, n, K = (), ANY_SIZE, 0
     e = tab.e if tab.e is not None else np.zeros(tab.stages)
     as_tuple = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())
     return (tab.name, tab.stages, tab.dense.shape[1], as_tuple(tab.c), as_tuple(tab.A),
@@ -555,10 +586,9 @@ def prepare_kernel(spec: tuple, args: tuple):
     is compiled once per machine. Each compilation or cache load is timed in COMPILE_LOG.
     Under NUMBA_DISABLE_JIT=1 the Python source itself runs (debugging)."""
     _, s, d = spec[:3]
-    n = spec[9]
     if numba.config.DISABLE_JIT:
         row = _build_from_spec(spec)
-        return lambda *a: _advance_all(row, *a, s, n, d)
+        return lambda *a: _advance_all(row, *a, s, d)
     types = tuple(numba.typeof(a) for a in args[1:])
     key = (spec, types)
     hit = _KERNELS.get(key)
@@ -571,7 +601,7 @@ def prepare_kernel(spec: tuple, args: tuple):
     driver = _KERNELS.get(dkey)
     if driver is None:
         drv_sig = _nbt.int64(_nbt.FunctionType(row_sig), rhs_type(), *types,
-                             _nbt.int64, _nbt.int64, _nbt.int64)
+                             _nbt.int64, _nbt.int64)
         disp, seconds, cached = _compiled(_advance_all, drv_sig, parallel=True)
         _log_compile("parallel driver", spec, seconds, cached)
         driver = _KERNELS[dkey] = disp
@@ -583,7 +613,7 @@ def prepare_kernel(spec: tuple, args: tuple):
     def kernel(rhs, *a):
         if rhs is not last[0]:
             last[0], last[1] = rhs, function_pointer(rhs, rhs_sig)
-        return driver(row_ptr, last[1], *a, s, n, d)
+        return driver(row_ptr, last[1], *a, s, d)
     _KERNELS[key] = kernel
     return kernel
 
@@ -591,8 +621,9 @@ def prepare_kernel(spec: tuple, args: tuple):
 def _log_compile(part: str, spec: tuple, seconds: float, hit: bool) -> None:
     COMPILE_LOG.append({"part": part, "seconds": seconds, "cache_hit": hit, "method": spec[0],
                         "n": spec[9], "delays": spec[10]})
-    log.info("numba %s (%s, n = %d, %d delays) ready in %.2f s (%s)", part, spec[0], spec[9],
-             spec[10], seconds, "loaded from the disk cache" if hit else "compiled")
+    shape = (f"n = {spec[9]}, {spec[10]} delays" if spec[9] != ANY_SIZE else "any shape")
+    log.info("numba %s (%s, %s) ready in %.2f s (%s)", part, spec[0], shape, seconds,
+             "loaded from the disk cache" if hit else "compiled")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -655,7 +686,8 @@ class NumbaAdvance:
         div_a = _c(div, np.float64)
         bps_a = _c(np.atleast_2d(bps), np.float64)   # (B, Q) per row, or (1, Q) shared
         while True:
-            args = (self.rhs, delays_a, div_a, bps_a, self.theta, self.tv, self.ts, b.ids, b.t,
+            args = (self.rhs, delays_a, div_a, bps_a, self.theta, self.tv, self.ts, b.ids,
+                    self.hidx, b.t,
                     b.h, b.y, b.k1, b.fresh, b.bp, b.next_k, b.status, b.t_stop, b.steps,
                     b.rejected, why, wval, hist.t0, hist.h, hist.coef, hist.count, buf, fpar,
                     ipar)

@@ -634,7 +634,7 @@ class LockstepAdvance(NumbaAdvance):
                 b.h, b.y, b.k1, b.fresh, b.bp, b.next_k, b.status, b.t_stop, b.steps, why,
                 wval, hist.rt0, hist.rh, hist.rcount, hist.rec, buf, fpar, ipar)
         if self._tiles is None:
-            spec = kernel_spec(self.tab, self.hidx, b.y.shape[1], len(delays))
+            spec = kernel_spec(self.tab, self.hidx, b.y.shape[1], len(delays), generic=False)
             self._tiles = prepare_tiles(spec, self.lanes, args)
         with numba.parallel_chunksize(1):
             self._tiles(*args)

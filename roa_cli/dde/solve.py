@@ -611,8 +611,11 @@ def select_advance(backend: str | None, system, table: HistoryTable, tab, bps=No
             raise IntegrationError(f"the numba backend is not available: {why}")
         _warn_numpy_fallback(why)
         return _advance
-    if bps is not None and hasattr(system, "numba_rhs_tile"):
-        # fixed step: rows in lock step share every scalar decision (roa_cli.dde.lockstep)
+    from roa_cli.dde.kernel import specialised
+
+    if bps is not None and hasattr(system, "numba_rhs_tile") and specialised(system.n):
+        # fixed step: rows in lock step share every scalar decision (roa_cli.dde.lockstep);
+        # the tile is compiled for its shape, so larger systems take the generic row kernel
         from roa_cli.dde.lockstep import LockstepAdvance, lockstep_usable
 
         if lockstep_usable(tab, bps):
