@@ -7,11 +7,12 @@ machines (tests/systems.py swing_ring, 2N states, one delay).
 
 Each N runs in two fresh processes:
 
-- cold: NUMBA_CACHE_DIR is a new empty directory, so everything compiles (the parallel
-  driver and the row stepper as well as the rhs): the first integrate call, timed;
+- cold: NUMBA_CACHE_DIR (and ROA_CACHE_DIR, the generated right-hand sides) are new empty
+  directories, so everything compiles (the parallel driver and the row stepper as well as
+  the rhs): the first integrate call, timed (wall and CPU);
 - new size: the cache directory already holds the kernels of another size (the ring of
-  N = 1 was run in it first), as on a machine where roa has run before: what a system of
-  a new size costs. Then 16 trajectories (constant initial functions, (d0, v0) on a circle
+  N = 1 was run in it first), as on a machine where roa has run before, and the rhs cache
+  is empty: what a new system of a new size costs. Then 16 trajectories (constant initial functions, (d0, v0) on a circle
   of radius 1, every other state 0) to t_end = 200 at rtol = 1e-6, atol = 1e-8 are timed
   warm: ms per trajectory, steps per trajectory.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -82,7 +84,14 @@ def child(N: int, threads: int) -> dict:
 
 
 def run(N: int, cache: str, threads: int) -> dict:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    """One child process with numba's cache in ``cache`` and an empty cache of generated
+    right-hand sides (a new system: its rhs compiles)."""
+    with tempfile.TemporaryDirectory(prefix="roa-ring-rhs-") as rhs_cache:
+        return _run(N, cache, threads, rhs_cache)
+
+
+def _run(N: int, cache: str, threads: int, rhs_cache: str) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, ROA_CACHE_DIR=rhs_cache)
     env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, __file__, "--child", str(N), "--threads",
@@ -100,6 +109,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--sizes", default="2,4,8,16,32")
     ap.add_argument("--json")
+    ap.add_argument("--no-cold", action="store_true", help="only the new-size runs")
     a = ap.parse_args()
     if a.child is not None:
         print(json.dumps(child(a.child, a.threads)))
@@ -108,10 +118,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="roa-ring-") as shared:
         run(1, shared, a.threads)    # a machine where roa has run before
         for N in (int(s) for s in a.sizes.split(",")):
-            with tempfile.TemporaryDirectory(prefix="roa-ring-cold-") as cold:
-                c = run(N, cold, a.threads)
+            c = {"first_call": math.nan, "first_call_cpu": math.nan, "compile": math.nan}
+            if not a.no_cold:
+                with tempfile.TemporaryDirectory(prefix="roa-ring-cold-") as cold:
+                    c = run(N, cold, a.threads)
             w = run(N, shared, a.threads)
-            rows.append({"N": N, "n": c["n"], "cold_first_call": c["first_call"],
+            rows.append({"N": N, "n": w["n"], "cold_first_call": c["first_call"],
                          "cold_first_call_cpu": c["first_call_cpu"],
                          "cold_compile": c["compile"], "new_size_first_call": w["first_call"],
                          "new_size_first_call_cpu": w["first_call_cpu"],

@@ -33,9 +33,13 @@ try:
     import numba
 
     _inline = numba.njit(inline="always", cache=True, error_model="numpy")
+    # compiled once, as functions of their own, with the generated kernels' fast-math flags
+    _call = numba.njit(cache=True, error_model="numpy", fastmath={"contract"})
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     def _inline(f):
         return f
+
+    _call = _inline
 
 #: the polynomial path is used for |x| < SMALL (|rint(x 2/pi)| < 2^20 with margin)
 SMALL = 1.0e6
@@ -132,8 +136,14 @@ def cos(x):
     return math.cos(x)
 
 
+#: sin and cos that numba calls instead of inlining them: a scalar kernel with many sines
+#: then compiles in time linear in their number, not numba's inlining of every call site
+#: (LLVM still inlines the calls; tests/expr/test_vmath.py checks the values bit for bit)
+sin_call = _call(getattr(sin, "py_func", sin))
+cos_call = _call(getattr(cos, "py_func", cos))
+
 #: what codegen emits for a tree function (scalar form, tile lane-loop form)
-FUNCTIONS = {"sin": ("sin", "sin_poly"), "cos": ("cos", "cos_poly")}
+FUNCTIONS = {"sin": ("sin_call", "sin_poly"), "cos": ("cos_call", "cos_poly")}
 
 
 def source_digest() -> str:

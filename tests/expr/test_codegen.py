@@ -137,7 +137,7 @@ def test_swing_kernels_and_their_source():
     names = {n.id for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Name)}
     assert names - {"x", "xd", "out", "math", "vmath"} == {
         f"v{i}" for i in (0, 1, 2, 8, 9, 10, 11, 12, 13, 14)}
-    assert "vmath.sin(v12)" in src
+    assert "vmath.sin_call(v12)" in src
     for name in ("ye", "tau", "x1", "x2", "asin", "w -"):
         assert name not in src
     jsrc = jac_source(s)
