@@ -398,3 +398,46 @@ def test_large_tables_go_in_slices_with_the_same_numbers(backend):
         np.testing.assert_array_equal(a.x, b.x)
         np.testing.assert_array_equal(a.r, b.r)
     assert calls[-1] == (11, 0) and all(d + a == 11 for d, a in calls)
+
+
+def _generic_prepared() -> bool:
+    """Whether this process has prepared a generic stepper (kernel._KERNELS: (spec, types))."""
+    return any(isinstance(k[0], tuple) and k[0][9] == kernel.ANY_SIZE for k in kernel._KERNELS)
+
+
+@pytest.mark.parametrize("method", ["rk45", "rk4"])
+def test_generic_stepper_equals_the_specialised_one(monkeypatch, method):
+    """The stepper that reads the shape at run time (systems above SPECIALISE_UP_TO states)
+    does the specialised stepper's arithmetic: the same samples and steps, bit for bit (rk4:
+    against the lock-step tile), with two delays and a jump in the initial function."""
+    opt = SolveOptions(method=method, t_end=60.0, rtol=1e-6, atol=1e-6)
+    cases = [(SWING, jump_table(np.array([[0.3, -0.6], [0.8, 0.1]]),
+                                np.array([[0.2, 0.4], [-0.5, 0.0]]), 20.0)),
+             (TWO_DELAYS, constant_table(np.array([[0.4], [-1.1], [1.7]]), 2.5))]
+    for system, table in cases:
+        monkeypatch.delenv("ROA_SPECIALISE_UP_TO", raising=False)
+        special = integrate(system, table, opt, NeverSmall(), backend="numba")
+        monkeypatch.setenv("ROA_SPECIALISE_UP_TO", "0")
+        generic = integrate(system, table, opt, NeverSmall(), backend="numba")
+        assert _generic_prepared()
+        for a, b in zip(special, generic):
+            assert (a.verdict, a.steps, a.rejected) == (b.verdict, b.steps, b.rejected)
+            np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_ring_of_eight_machines_on_the_generic_stepper():
+    """A generated 16-state system (above SPECIALISE_UP_TO: the generic stepper, only the
+    8 delayed speeds recorded) against the numpy reference."""
+    from roa_cli.study.load import load_study_text
+    from roa_cli.system import compile_system
+    from tests.systems import swing_ring
+
+    system = compile_system(load_study_text(swing_ring(4)).system)
+    assert system.n == 8 and not kernel.specialised(system.n)
+    x0 = np.zeros((3, 8))
+    x0[:, 0] = [0.5, -1.0, 2.0]
+    x0[:, 4] = [0.2, 0.3, -0.4]
+    opt = SolveOptions(t_end=30.0, rtol=1e-6, atol=1e-8)
+    ref, fast = both(system, constant_table(x0, system.tau_max), opt)
+    assert _generic_prepared()
+    assert_agree(ref, fast, atol=1e-9, max_step_diff=0)
