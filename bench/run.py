@@ -228,6 +228,13 @@ def _fmt(x, spec=".3g"):
     return "-" if x is None else format(x, spec)
 
 
+def _yardsticks() -> list[str]:
+    """The yardstick section (bench/yardsticks.py), from its latest results."""
+    import yardsticks
+
+    return yardsticks.render_section(result_files.load("yardsticks") or {})
+
+
 def render(doc: dict) -> str:
     s = doc["summary"]
     m = doc["machine"]
@@ -241,8 +248,14 @@ def render(doc: dict) -> str:
              f"start {_fmt(m['loadavg_at_start'][0] if m['loadavg_at_start'] else None)}. "
              f"Date: {m['date']}. Commit: {m['commit'] or '-'}.", "",
              "Versions: " + ", ".join(f"{k} {val}" for k, val in v.items() if val) + ".", "",
-             "## W1: swing study, 32 x 32 constant initial functions, t_end = 1000, "
+             *_yardsticks(),
+             "## W1 in process: swing study, 32 x 32 constant initial functions, t_end = 1000, "
              "rtol = atol = 1e-6, early verdicts", "",
+             "Each configuration is timed inside its process, compilation and imports excluded. "
+             "The 'jitcdde' row here is bench/w1.py's own harness, which computes the exact "
+             "sup of jitcdde's spline in Python after every chunk: a slower peer than the loop "
+             "a user writes, so its ratios flatter roa. The ratios to quote are the yardsticks "
+             "above (whole processes, the user-style peer, the limit at equal accuracy).", "",
              "### Ratios", "", "| ratio | value | target (issue 8) |", "| --- | --- | --- |"]
     targets = {k: ">= 5" for k in s["ratios"] if k.startswith("jitcdde / roa numba 1")}
     targets.update({k: ">= 8" for k in s["ratios"] if k.startswith("jitcdde / roa numba 2")})
@@ -346,6 +359,10 @@ def main(argv=None):
     ap.add_argument("--render", help="re-render docs/benchmarks.md from a results JSON")
     ap.add_argument("--no-w2w5", action="store_true",
                     help="skip W2 - W5 (bench/w2_w5.py; run by default without --only)")
+    ap.add_argument("--no-yardsticks", action="store_true",
+                    help="skip W1 against the peer and the compiled limit (bench/yardsticks.py)")
+    ap.add_argument("--pairs", type=int, default=5,
+                    help="alternated pairs of the yardstick runs (default 5)")
     ap.add_argument("--no-cluster", action="store_true",
                     help="skip the dask executor's part (bench/cluster.py)")
     ap.add_argument("--repeat", type=int, default=3,
@@ -363,6 +380,9 @@ def main(argv=None):
             if old is not None and result_files.is_full(old):
                 old["results"].update(results)
                 results = old["results"]
+        if not args.only and not args.no_yardsticks:
+            import yardsticks
+            yardsticks.main(["--pairs", str(args.pairs)])
         if not args.only and not args.no_w2w5:
             import w2_w5
             w2_w5.main([])

@@ -60,6 +60,7 @@ import math
 import os
 import time
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -106,6 +107,7 @@ def _identity(f):
 
 _jit = (lambda **kw: numba.njit(cache=True, error_model="numpy", **kw)) if HAVE_NUMBA \
     else (lambda **kw: _identity)
+_inline_jit = numba.njit(inline="always", error_model="numpy") if HAVE_NUMBA else _identity
 
 
 # ---------------------------------------------------------------------------------------------
@@ -196,6 +198,15 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
     K_FIX = int(K)
     adaptive = bool(adaptive)
     fsal = bool(fsal)
+    # the shape as seen by the stepper: numba inlines one pair of these, so a specialised
+    # stepper sees its constants (no run-time branch: the loops stay unrolled) and the
+    # generic one its arguments' shapes
+    if GENERIC:
+        shape = _inline_jit(lambda Y, delays, hsel: (Y.shape[1], delays.shape[0], hsel.shape[0]))
+        recorded = _inline_jit(lambda hsel: hsel)
+    else:
+        shape = _inline_jit(lambda Y, delays, hsel: (N_FIX, K_FIX, NH))
+        recorded = _inline_jit(lambda hsel: HIDX)
 
     def advance_row(rhs, r, delays, div, bps, theta, tv, ts, ids, hsel,
                     T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
@@ -204,10 +215,8 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
         """Step row r until it passes t_chunk, is decided, or needs a larger record buffer
         (returns 1 then, with the row's state untouched since its last accepted step)."""
         # the shape: compile-time constants, or (generic) the arguments' at run time
-        n = Y.shape[1] if GENERIC else N_FIX
-        K = delays.shape[0] if GENERIC else K_FIX
-        nh = hsel.shape[0] if GENERIC else NH
-        hidx = hsel if GENERIC else HIDX
+        n, K, nh = shape(Y, delays, hsel)
+        hidx = recorded(hsel)
         rtol, atol = fpar[F_RTOL], fpar[F_ATOL]
         safety, minf, maxf, expo = fpar[F_SAFETY], fpar[F_MINF], fpar[F_MAXF], fpar[F_EXPO]
         cap, tau_max, t_chunk, dt, h_fixed = (fpar[F_CAP], fpar[F_TAUMAX], fpar[F_TCHUNK],
@@ -530,26 +539,53 @@ def specialised(n: int) -> bool:
     return int(n) <= (SPECIALISE_UP_TO if limit is None else int(limit))
 
 
-def kernel_spec(tab, hidx, n: int, K: int, generic: bool | None = None) -> tuple:
-    """What a compiled kernel is specialised to (the arguments of :func:`build_kernel`), as a
-    hashable tuple: the tableau's coefficients, the recorded states, n and K; for a generic
-    stepper (``generic``, default: n above :data:`SPECIALISE_UP_TO`) no shape: (), 0, 0."""
+class KernelSpec(NamedTuple):
+    """What a compiled stepper is specialised to (the arguments of :func:`build_kernel`),
+    hashable: the tableau's name and coefficients (flattened), the recorded states, n and K
+    (for the generic stepper: (), :data:`ANY_SIZE`, 0)."""
+
+    method: str
+    stages: int
+    degree: int          # columns of the dense-output matrix
+    c: tuple
+    A: tuple
+    b: tuple
+    e: tuple
+    dense: tuple
+    hidx: tuple
+    n: int
+    K: int
+    adaptive: bool
+    fsal: bool
+
+    @property
+    def shape(self) -> str:
+        return f"n = {self.n}, {self.K} delays" if self.n != ANY_SIZE else "any shape"
+
+    def build(self):
+        """The Python source of this spec's stepper (:func:`build_kernel`)."""
+        s, d = self.stages, self.degree
+        return build_kernel(np.array(self.c), np.array(self.A).reshape(s, s),
+                            np.array(self.b), np.array(self.e),
+                            np.array(self.dense).reshape(s, d),
+                            np.array(self.hidx, dtype=np.int64), self.n, self.K,
+                            self.adaptive, self.fsal)
+
+
+def kernel_spec(tab, hidx, n: int, K: int, generic: bool | None = None) -> KernelSpec:
+    """The spec of tableau ``tab`` for a system of n states, K delays and recorded states
+    hidx; ``generic`` (default: n above :data:`SPECIALISE_UP_TO`): the stepper for any
+    shape."""
     if generic is None:
         generic = not specialised(n)
     if generic:
         hidx, n, K = (), ANY_SIZE, 0
     e = tab.e if tab.e is not None else np.zeros(tab.stages)
     as_tuple = lambda a: tuple(np.asarray(a, dtype=float).ravel().tolist())
-    return (tab.name, tab.stages, tab.dense.shape[1], as_tuple(tab.c), as_tuple(tab.A),
-            as_tuple(tab.b), as_tuple(e), as_tuple(tab.dense),
-            tuple(int(i) for i in hidx), int(n), int(K), bool(tab.adaptive), bool(tab.fsal))
-
-
-def _build_from_spec(spec: tuple):
-    _, s, d, c, A, b, e, dense, hidx, n, K, adaptive, fsal = spec
-    return build_kernel(np.array(c), np.array(A).reshape(s, s), np.array(b), np.array(e),
-                        np.array(dense).reshape(s, d), np.array(hidx, dtype=np.int64), n, K,
-                        adaptive, fsal)
+    return KernelSpec(tab.name, tab.stages, tab.dense.shape[1], as_tuple(tab.c),
+                      as_tuple(tab.A), as_tuple(tab.b), as_tuple(e), as_tuple(tab.dense),
+                      tuple(int(i) for i in hidx), int(n), int(K), bool(tab.adaptive),
+                      bool(tab.fsal))
 
 
 def _scratch_types():
@@ -576,7 +612,7 @@ def _compiled(py, sig, parallel: bool, pipeline_class=None):
     return disp, time.perf_counter() - t0, hit
 
 
-def prepare_kernel(spec: tuple, args: tuple):
+def prepare_kernel(spec: KernelSpec, args: tuple):
     """The kernel of ``spec`` (:func:`kernel_spec`) for the types of ``args`` (rhs, delays,
     div, bps, theta, ..., fpar, ipar: the arguments of ``advance_row`` up to ipar): a callable
     taking ``args``. Two compiled parts, both in numba's disk cache: the row stepper of
@@ -585,9 +621,9 @@ def prepare_kernel(spec: tuple, args: tuple):
     :func:`_advance_all`, which takes the row stepper and the rhs as function pointers and so
     is compiled once per machine. Each compilation or cache load is timed in COMPILE_LOG.
     Under NUMBA_DISABLE_JIT=1 the Python source itself runs (debugging)."""
-    _, s, d = spec[:3]
+    s, d = spec.stages, spec.degree
     if numba.config.DISABLE_JIT:
-        row = _build_from_spec(spec)
+        row = spec.build()
         return lambda *a: _advance_all(row, *a, s, d)
     types = tuple(numba.typeof(a) for a in args[1:])
     key = (spec, types)
@@ -595,7 +631,7 @@ def prepare_kernel(spec: tuple, args: tuple):
     if hit is not None:
         return hit
     row_sig = _nbt.int64(rhs_type(), _nbt.int64, *types, *_scratch_types())
-    row, seconds, cached = _compiled(_build_from_spec(spec), row_sig, parallel=False)
+    row, seconds, cached = _compiled(spec.build(), row_sig, parallel=False)
     _log_compile("row stepper", spec, seconds, cached)
     dkey = ("driver", types)
     driver = _KERNELS.get(dkey)
@@ -618,11 +654,10 @@ def prepare_kernel(spec: tuple, args: tuple):
     return kernel
 
 
-def _log_compile(part: str, spec: tuple, seconds: float, hit: bool) -> None:
-    COMPILE_LOG.append({"part": part, "seconds": seconds, "cache_hit": hit, "method": spec[0],
-                        "n": spec[9], "delays": spec[10]})
-    shape = (f"n = {spec[9]}, {spec[10]} delays" if spec[9] != ANY_SIZE else "any shape")
-    log.info("numba %s (%s, %s) ready in %.2f s (%s)", part, spec[0], shape, seconds,
+def _log_compile(part: str, spec: KernelSpec, seconds: float, hit: bool) -> None:
+    COMPILE_LOG.append({"part": part, "seconds": seconds, "cache_hit": hit,
+                        "method": spec.method, "n": spec.n, "delays": spec.K})
+    log.info("numba %s (%s, %s) ready in %.2f s (%s)", part, spec.method, spec.shape, seconds,
              "loaded from the disk cache" if hit else "compiled")
 
 

@@ -35,8 +35,9 @@ import weakref
 import numpy as np
 
 from roa_cli.dde.kernel import (F_CAP, F_DT, F_HFIX, F_TAUMAX, F_TCHUNK, I_K0, I_MAXSTEPS,
-                                WHY_DIVERGED, WHY_STEP_LIMIT, HAVE_NUMBA, NumbaAdvance, _c,
-                                _compiled, _log_compile, kernel_spec, numba, table_weights)
+                                WHY_DIVERGED, WHY_STEP_LIMIT, HAVE_NUMBA, KernelSpec,
+                                NumbaAdvance, _c, _compiled, _log_compile, kernel_spec, numba,
+                                table_weights)
 from roa_cli.dde.numba_compat import function_pointer, wide_vectors
 from roa_cli.errors import IntegrationError
 
@@ -397,15 +398,16 @@ def rhs_tile_type():
 _TILES: dict = {}
 
 
-def prepare_tiles(spec: tuple, L: int, args: tuple):
+def prepare_tiles(spec: KernelSpec, L: int, args: tuple):
     """The lock-step kernel of ``spec`` (kernel.kernel_spec of a fixed-step tableau) for the
     types of ``args`` (rhs_tile, lane_row, delays, ..., ipar): a callable taking ``args``. As
     :func:`roa_cli.dde.kernel.prepare_kernel`: the tile stepper is compiled per tableau,
     shape and lane count, the parallel driver once per machine, both in numba's disk cache,
     each timed in kernel.COMPILE_LOG."""
-    _, s, d, c, A_, b, _e, dense, hidx, n, K, _adaptive, fsal = spec
-    py = build_tile(np.array(c), np.array(A_).reshape(s, s), np.array(b),
-                    np.array(dense).reshape(s, d), hidx, n, K, L, fsal)
+    s, d = spec.stages, spec.degree
+    py = build_tile(np.array(spec.c), np.array(spec.A).reshape(s, s), np.array(spec.b),
+                    np.array(spec.dense).reshape(s, d), spec.hidx, spec.n, spec.K, L,
+                    spec.fsal)
     if numba.config.DISABLE_JIT:
         return lambda *a: _advance_tiles(py, *a)
     types = tuple(numba.typeof(a) for a in args[1:])

@@ -57,6 +57,9 @@ MATH_FUNCTIONS = {
     "acos": "acos", "atan": "atan", "atan2": "atan2",
 }
 
+#: scalar kernels with at most this many sines and cosines inline them (vmath.CALLED above)
+INLINE_TRIG_UP_TO = 8
+
 #: inline forms with numpy's semantics; {a}, {b} are operands (temporaries or literals)
 INLINE = {
     "sign": "(1.0 if {a} > 0.0 else (-1.0 if {a} < 0.0 else (0.0 if {a} == 0.0 else {a})))",
@@ -114,6 +117,9 @@ def _body(prog, access: Mapping[str, str], targets: Sequence[str], *,
     lines: list[str] = []
     trig_args: list[str] = []
     used = {r for _, refs in prog.steps for r in refs} | set(prog.outputs)
+    # few sines and cosines are inlined (the fastest code); many are calls, so that compile
+    # time stays linear in their number (numba's inlining is not)
+    called = sum(op in vmath.FUNCTIONS for op, _ in prog.steps) > INLINE_TRIG_UP_TO
     for i, var in enumerate(variables):
         if i in used:
             text[i] = f"v{i}"
@@ -128,7 +134,9 @@ def _body(prog, access: Mapping[str, str], targets: Sequence[str], *,
         elif op in OPERATORS:
             expr = f"{ops[0]} {op} {ops[1]}"
         elif op in vmath.FUNCTIONS:
-            expr = f"vmath.{vmath.FUNCTIONS[op][1 if poly else 0]}({ops[0]})"
+            name = vmath.FUNCTIONS[op][1] if poly else \
+                vmath.CALLED[op] if called else vmath.FUNCTIONS[op][0]
+            expr = f"vmath.{name}({ops[0]})"
             trig_args.append(ops[0])
         elif op in MATH_FUNCTIONS:
             expr = f"math.{MATH_FUNCTIONS[op]}({', '.join(ops)})"
@@ -226,7 +234,8 @@ _ALLOWED_NODES = (ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Assig
                   ast.Call, ast.Attribute, ast.IfExp, ast.Compare, ast.Gt, ast.Lt, ast.GtE,
                   ast.LtE, ast.Eq, ast.NotEq, ast.BoolOp, ast.Or, ast.Pass, ast.For, ast.If)
 _MATH_NAMES = set(MATH_FUNCTIONS.values()) | {"inf", "nan"}
-_VMATH_NAMES = {name for pair in vmath.FUNCTIONS.values() for name in pair}
+_VMATH_NAMES = {name for pair in vmath.FUNCTIONS.values() for name in pair} | \
+    set(vmath.CALLED.values())
 #: the one loop variable of a tile function
 _LANE = "l"
 

@@ -138,12 +138,14 @@ def cos(x):
 
 #: sin and cos that numba calls instead of inlining them: a scalar kernel with many sines
 #: then compiles in time linear in their number, not numba's inlining of every call site
-#: (LLVM still inlines the calls; tests/expr/test_vmath.py checks the values bit for bit)
+#: (the same values bit for bit: tests/expr/test_codegen.py)
 sin_call = _call(getattr(sin, "py_func", sin))
 cos_call = _call(getattr(cos, "py_func", cos))
 
 #: what codegen emits for a tree function (scalar form, tile lane-loop form)
-FUNCTIONS = {"sin": ("sin_call", "sin_poly"), "cos": ("cos_call", "cos_poly")}
+FUNCTIONS = {"sin": ("sin", "sin_poly"), "cos": ("cos", "cos_poly")}
+#: the scalar form that is called, not inlined (codegen: kernels with many sines and cosines)
+CALLED = {"sin": "sin_call", "cos": "cos_call"}
 
 
 def source_digest() -> str:

@@ -402,7 +402,8 @@ def test_large_tables_go_in_slices_with_the_same_numbers(backend):
 
 def _generic_prepared() -> bool:
     """Whether this process has prepared a generic stepper (kernel._KERNELS: (spec, types))."""
-    return any(isinstance(k[0], tuple) and k[0][9] == kernel.ANY_SIZE for k in kernel._KERNELS)
+    return any(isinstance(k[0], kernel.KernelSpec) and k[0].n == kernel.ANY_SIZE
+               for k in kernel._KERNELS)
 
 
 @pytest.mark.parametrize("method", ["rk45", "rk4"])

@@ -137,7 +137,7 @@ def test_swing_kernels_and_their_source():
     names = {n.id for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Name)}
     assert names - {"x", "xd", "out", "math", "vmath"} == {
         f"v{i}" for i in (0, 1, 2, 8, 9, 10, 11, 12, 13, 14)}
-    assert "vmath.sin_call(v12)" in src
+    assert "vmath.sin(v12)" in src
     for name in ("ye", "tau", "x1", "x2", "asin", "w -"):
         assert name not in src
     jsrc = jac_source(s)
@@ -327,3 +327,35 @@ def test_rhs_tile_without_trigonometry_has_one_loop():
     spec = make_spec(("x",), {"tau": 1.0}, ["-x(t - tau) + x**3"])
     src = codegen.rhs_tile_source(compile_system(spec))
     assert src.count("for l in range") == 1 and "vmath" not in src
+
+
+def test_many_sines_are_called_with_the_same_values(monkeypatch):
+    """A scalar kernel with more than INLINE_TRIG_UP_TO sines calls vmath.sin_call (compile
+    time linear in their number) and computes what the inlined form computes, bit for bit."""
+    import numba
+
+    from roa_cli.study.load import load_study_text
+    from tests.systems import swing_ring
+
+    system = compile_system(load_study_text(swing_ring(3)).system)   # 9 sines
+    called = rhs_source(system)
+    assert "vmath.sin_call(" in called and "vmath.sin(" not in called
+    monkeypatch.setattr(codegen, "INLINE_TRIG_UP_TO", 100)
+    inlined = rhs_source(system)
+    assert "vmath.sin(" in inlined and "vmath.sin_call(" not in inlined
+    fns = [compile_source(src, "rhs", ("x", "xd", "out"), disk_cache=False)
+           for src in (called, inlined)]
+
+    @numba.njit
+    def run(f, X, XD, out):
+        for i in range(X.shape[0]):
+            f(X[i], XD[i], out[i])
+
+    rng = np.random.default_rng(3)
+    for scale in (1.0, 30.0, 1e7):
+        X = rng.normal(size=(4000, system.n)) * scale
+        XD = rng.normal(size=(4000, system.K, system.n)) * scale
+        outs = [np.zeros_like(X), np.zeros_like(X)]
+        for f, out in zip(fns, outs):
+            run(f, X, XD, out)
+        np.testing.assert_array_equal(outs[0].view(np.int64), outs[1].view(np.int64))
