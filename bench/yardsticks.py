@@ -216,6 +216,8 @@ def render_section(res: dict) -> list[str]:
     ]
     med = lambda k: res.get(f"median {k}")
     lines = ["## W1 against the yardsticks (bench/yardsticks.py)", "",
+             f"{res['machine']['date']}, {res['machine']['cpu']}, commit "
+             f"{res['machine']['commit'] or '-'}. "
              f"{pairs_n} alternated pairs of whole processes (peer, roa 2 threads, roa 1 thread, "
              "limit, roa in-process); each pair's ratio, median over the pairs. Load average "
              f"at start {load[0]:.1f} on 2 cores (other jobs share the machine: the CPU ratios "
