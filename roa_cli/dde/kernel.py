@@ -107,7 +107,6 @@ def _identity(f):
 
 _jit = (lambda **kw: numba.njit(cache=True, error_model="numpy", **kw)) if HAVE_NUMBA \
     else (lambda **kw: _identity)
-_inline_jit = numba.njit(inline="always", error_model="numpy") if HAVE_NUMBA else _identity
 
 
 # ---------------------------------------------------------------------------------------------
@@ -198,15 +197,6 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
     K_FIX = int(K)
     adaptive = bool(adaptive)
     fsal = bool(fsal)
-    # the shape as seen by the stepper: numba inlines one pair of these, so a specialised
-    # stepper sees its constants (no run-time branch: the loops stay unrolled) and the
-    # generic one its arguments' shapes
-    if GENERIC:
-        shape = _inline_jit(lambda Y, delays, hsel: (Y.shape[1], delays.shape[0], hsel.shape[0]))
-        recorded = _inline_jit(lambda hsel: hsel)
-    else:
-        shape = _inline_jit(lambda Y, delays, hsel: (N_FIX, K_FIX, NH))
-        recorded = _inline_jit(lambda hsel: HIDX)
 
     def advance_row(rhs, r, delays, div, bps, theta, tv, ts, ids, hsel,
                     T, H, Y, K1, FRESH, BP, NEXTK, STATUS, TSTOP, STEPS, REJ, WHY, WVAL,
@@ -214,9 +204,13 @@ def build_kernel(c, A, bw, ew, dense, hidx, n: int, K: int, adaptive: bool, fsal
                     hints):
         """Step row r until it passes t_chunk, is decided, or needs a larger record buffer
         (returns 1 then, with the row's state untouched since its last accepted step)."""
-        # the shape: compile-time constants, or (generic) the arguments' at run time
-        n, K, nh = shape(Y, delays, hsel)
-        hidx = recorded(hsel)
+        # the shape: compile-time constants (a branch on a constant, folded by LLVM), or
+        # (generic) the arguments' at run time. Closure constants only: numba's disk cache
+        # keys the stepper by them (a dispatcher among them would defeat the cache)
+        n = Y.shape[1] if GENERIC else N_FIX
+        K = delays.shape[0] if GENERIC else K_FIX
+        nh = hsel.shape[0] if GENERIC else NH
+        hidx = hsel if GENERIC else HIDX
         rtol, atol = fpar[F_RTOL], fpar[F_ATOL]
         safety, minf, maxf, expo = fpar[F_SAFETY], fpar[F_MINF], fpar[F_MAXF], fpar[F_EXPO]
         cap, tau_max, t_chunk, dt, h_fixed = (fpar[F_CAP], fpar[F_TAUMAX], fpar[F_TCHUNK],
