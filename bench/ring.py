@@ -12,9 +12,9 @@ Each N runs in two fresh processes:
   the rhs): the first integrate call, timed (wall and CPU);
 - new size: the cache directory already holds the kernels of another size (the ring of
   N = 1 was run in it first), as on a machine where roa has run before, and the rhs cache
-  is empty: what a new system of a new size costs. Then 16 trajectories (constant initial functions, (d0, v0) on a circle
-  of radius 1, every other state 0) to t_end = 200 at rtol = 1e-6, atol = 1e-8 are timed
-  warm: ms per trajectory, steps per trajectory.
+  is empty: what a new system of a new size costs. Then 16 trajectories (constant initial
+  functions, (d0, v0) on a circle of radius 1, every other state 0) to t_end = 200 at
+  rtol = 1e-6, atol = 1e-8 are timed warm: ms (wall and CPU) and steps per trajectory.
 """
 
 from __future__ import annotations

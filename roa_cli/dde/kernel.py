@@ -40,14 +40,15 @@ basin boundary a verdict can flip: tests/dde/test_kernel.py, docs/benchmarks.md)
 Compilation: the right-hand side enters as a first-class function pointer
 (``System.numba_rhs()``, compiled from the validated expression tree by roa_cli.expr.codegen),
 and so does the row stepper: :func:`build_kernel` closes the row stepper over the tableau's
-coefficients, the state size n, the number of delays K and the recorded states, which numba
-compiles as constants (loops of known length, unrolled, zero weights dropped: much faster than
-the same code reading them from argument arrays), and the parallel driver
-:func:`_advance_all` calls it through a pointer. Both live in numba's disk cache (cache=True;
-the stepper keyed by its closure constants): the driver is compiled once per machine, a
-stepper once per tableau and shape (seconds), and later processes load them quickly. Every
-system of the same shape, every parameter value and every study shares them (only the small
-rhs is compiled per system and parameter values). Inlining the rhs into the stepper as well
+coefficients and, for systems of at most :data:`SPECIALISE_UP_TO` states, over the state size
+n, the number of delays K and the recorded states, which numba compiles as constants (loops of
+known length, unrolled, zero weights dropped); larger systems share one generic stepper per
+tableau that reads the shape at run time (compile time no longer grows with n). The parallel
+driver :func:`_advance_all` calls the stepper through a pointer. All live in numba's disk
+cache (cache=True; the stepper keyed by its closure constants): the driver is compiled once
+per machine, a stepper once per tableau (and small shape), and later processes load them
+quickly. Every system of the same shape, every parameter value and every study shares them
+(only the small rhs is compiled per system and parameter values). Inlining the rhs into the stepper as well
 would be faster still, but the whole stepper would then compile once per system and parameter
 value (seconds at every value of a sweep over tau); the measurements are in bench/notes.md. :data:`COMPILE_LOG` records every compilation or cache load
 (seconds), and it is logged at INFO level.
