@@ -21,7 +21,7 @@ Discretisation (as in DDE-BIFTOOL, Engelborghs et al. 2001):
   (the previous orbit on a branch), exact by the same Gauss rule (the integrand has degree
   2m - 1);
 - the remaining conditions are linear in the unknowns (pseudo-arclength, a fixed parameter,
-  a fixed value p + j T, an amplitude condition), given as rows by the caller.
+  a fixed value of p + j T), given as rows by the caller.
 
 Newton uses the analytic Jacobian (the symbolic derivatives of :class:`roa_cli.system.System`:
 A0, A_k, df/dp and d tau_k / dp) assembled as a scipy.sparse matrix (each collocation row
@@ -52,6 +52,7 @@ import scipy.sparse.linalg as spla
 from numpy.polynomial import legendre as npleg
 
 from roa_cli.errors import RoaError
+from roa_cli.expr.nodes import Sym, delayed_terms, symbols
 from roa_cli.jit import jitted
 
 log = logging.getLogger(__name__)
@@ -380,6 +381,9 @@ class PeriodicBVP:
         self.K = system.K
         self._systems: dict[float, object] = {}
         self.evaluations = 0
+        #: the parameter is the system's one delay and enters nowhere else: the equations at
+        #: any p use the base system's compiled functions with the delay set to p
+        self.delay_only = delay_only_parameter(system, parameter)
 
     def system_at(self, p: float):
         p = float(p)
@@ -395,6 +399,15 @@ class PeriodicBVP:
             self._systems[p] = hit
         return hit
 
+    def model_at(self, p: float):
+        """What the collocation equations read of the system at p (delays, rhs, jac, dparam,
+        ddelay): :meth:`system_at`, or, for a :func:`delay_only_parameter`, the base system
+        with the delay p (the same numbers without compiling a system for every p)."""
+        p = float(p)
+        if self.delay_only and math.isfinite(p) and p >= 0.0:
+            return _DelayAt(self.base, p)
+        return self.system_at(p)
+
     # -- pieces shared with the monodromy operator -------------------------------------------
     def linear_data(self, mesh: Mesh, profile: Profile, T: float, p: float) -> dict:
         """Everything the collocation equations need at (profile, T, p).
@@ -403,7 +416,7 @@ class PeriodicBVP:
         delayed points s_k = c - tau_k / T (unwrapped, N), their interval and local
         coordinate, basis values and derivatives (N, m + 1), xd (K, N, n), dxd (K, N, n);
         the system at p, f (N, n), A0 (N, n, n), A (K, N, n, n)."""
-        system = self.system_at(p)
+        system = self.model_at(p)
         m = mesh.degree
         b = mesh.basis
         N = mesh.size
@@ -453,6 +466,9 @@ class PeriodicBVP:
         return R, J
 
     def _jacobian(self, mesh: Mesh, d: dict, T: float, p: float, dref, wq) -> sp.csr_matrix:
+        """The Jacobian of :meth:`evaluate`'s rows. The blocks A0 and A_k enter only where
+        they are nonzero at some collocation point (:func:`coupling_entries`): a sparse
+        system (a ring of machines) gives a matrix as sparse, and its LU less fill."""
         n, K = self.n, self.K
         N = mesh.size
         m = mesh.degree
@@ -462,23 +478,11 @@ class PeriodicBVP:
         Pc = b.P[q]                                       # (N, m + 1)
         Dc = b.D[q] / mesh.h[iv][:, None]
         nodes_c = mesh.node_index[iv]                     # (N, m + 1)
-        eye = np.eye(n)
-        rows_base = (np.arange(N)[:, None] * n + np.arange(n)[None, :])    # (N, n)
-
-        # own block: D_j delta_ab - T A0_ab P_j, entries (N, a, j, b)
-        own = Dc[:, None, :, None] * eye[None, :, None, :] \
-            - T * d["A0"][:, :, None, :] * Pc[:, None, :, None]
-        rows = [np.broadcast_to(rows_base[:, :, None, None], own.shape)]
-        cols = [np.broadcast_to(nodes_c[:, None, :, None] * n + np.arange(n)[None, None, None, :],
-                                own.shape)]
-        vals = [own]
+        parts = [derivative_entries(Dc, nodes_c, n),
+                 coupling_entries(-T * d["A0"], Pc, nodes_c, n)]
         for k in range(K):
-            blk = -T * d["A"][k][:, :, None, :] * d["Bs"][k][:, None, :, None]
-            nodes_s = mesh.node_index[d["s_interval"][k]]
-            rows.append(np.broadcast_to(rows_base[:, :, None, None], blk.shape))
-            cols.append(np.broadcast_to(nodes_s[:, None, :, None] * n
-                                        + np.arange(n)[None, None, None, :], blk.shape))
-            vals.append(blk)
+            parts.append(coupling_entries(-T * d["A"][k], d["Bs"][k],
+                                          mesh.node_index[d["s_interval"][k]], n))
         # T and p columns
         system = d["system"]
         dtau = system.ddelay(self.parameter) if K else np.zeros(0)
@@ -491,21 +495,79 @@ class PeriodicBVP:
             if dtau[k] != 0.0:
                 colp += Adx * dtau[k]
         Nn = N * n
-        rows.append(np.arange(Nn))
-        cols.append(np.full(Nn, Nn))
-        vals.append(colT.ravel())
-        rows.append(np.arange(Nn))
-        cols.append(np.full(Nn, Nn + 1))
-        vals.append(colp.ravel())
+        parts.append((np.arange(Nn), np.full(Nn, Nn), colT.ravel()))
+        parts.append((np.arange(Nn), np.full(Nn, Nn + 1), colp.ravel()))
         # phase row: d/dZ[node, b] of sum_c wq <x(c), dref(c)> = sum_c wq P_j(c) dref_b(c)
         ph = (wq[:, None, None] * Pc[:, :, None] * dref[:, None, :])        # (N, m + 1, n)
-        rows.append(np.full(ph.size, Nn))
-        cols.append((nodes_c[:, :, None] * n + np.arange(n)[None, None, :]).ravel())
-        vals.append(ph.ravel())
-        R = np.concatenate([np.asarray(r).ravel() for r in rows])
-        C = np.concatenate([np.asarray(c).ravel() for c in cols])
-        V = np.concatenate([np.asarray(v).ravel() for v in vals])
+        parts.append((np.full(ph.size, Nn),
+                      (nodes_c[:, :, None] * n + np.arange(n)[None, None, :]).ravel(),
+                      ph.ravel()))
+        R = np.concatenate([r for r, _, _ in parts])
+        C = np.concatenate([c for _, c, _ in parts])
+        V = np.concatenate([v for _, _, v in parts])
         return sp.csr_matrix((V, (R, C)), shape=(Nn + 1, Nn + 2))
+
+
+def derivative_entries(D: np.ndarray, nodes: np.ndarray, n: int):
+    """COO entries (rows, cols, values) of z'(c_i) = sum_j D[i, j] z[nodes[i, j]]: row
+    i n + a, column nodes[i, j] n + a, value D[i, j], for every state a."""
+    rows = np.broadcast_to((np.arange(D.shape[0])[:, None, None] * n
+                            + np.arange(n)[None, None, :]), D.shape + (n,))
+    cols = nodes[:, :, None] * n + np.arange(n)[None, None, :]
+    vals = np.broadcast_to(D[:, :, None], D.shape + (n,))
+    return rows.ravel(), cols.ravel(), vals.ravel()
+
+
+def coupling_entries(M: np.ndarray, B: np.ndarray, nodes: np.ndarray, n: int):
+    """COO entries of the term sum_j B[i, j] M[i] z[nodes[i, j]] in the rows of point i:
+    row i n + a, column nodes[i, j] n + b, value M[i, a, b] B[i, j]; M (P, n, n), B and
+    nodes (P, m + 1). Only the (a, b) where M is nonzero at some point are kept (zeros
+    elsewhere are exact: the matrix is the same, its pattern smaller)."""
+    a, b = np.nonzero(np.any(M != 0.0, axis=0))
+    P = M.shape[0]
+    rows = np.broadcast_to((np.arange(P)[:, None] * n + a[None, :])[:, :, None],
+                           (P, a.size, B.shape[1]))
+    cols = nodes[:, None, :] * n + b[None, :, None]
+    vals = M[:, a, b][:, :, None] * B[:, None, :]
+    return rows.ravel(), cols.ravel(), vals.ravel()
+
+
+def delay_only_parameter(system, parameter: str) -> bool:
+    """Every delayed term of the rhs is x_i(t - parameter), and the parameter appears nowhere
+    else in the rhs, not even through a constant (the tau of the ring and swing studies)."""
+    spec = system.spec
+    terms = {d for tree in spec.rhs for d in delayed_terms(tree)}
+    if not terms or any(d.delay != Sym(parameter) for d in terms):
+        return False
+    moved = {parameter}                  # the parameter and the constants that depend on it
+    for name, tree in spec.constants:
+        if symbols(tree) & moved:
+            moved.add(name)
+    used = set().union(*(symbols(tree) for tree in system.canonical_rhs))
+    return not (used & moved)
+
+
+class _DelayAt:
+    """The base system with its one delay, the parameter, set to p (PeriodicBVP.model_at):
+    rhs, jac and dparam do not depend on p, d tau / dp = 1."""
+
+    K = 1
+
+    def __init__(self, base, p: float):
+        self.base = base
+        self.delays = (p,)
+
+    def rhs(self, x, xd):
+        return self.base.rhs(x, xd)
+
+    def jac(self, x, xd):
+        return self.base.jac(x, xd)
+
+    def dparam(self, x, xd, name):
+        return self.base.dparam(x, xd, name)
+
+    def ddelay(self, name):
+        return self.base.ddelay(name)
 
 
 def _colloc_derivative(ref: Profile) -> np.ndarray:
@@ -542,21 +604,14 @@ def fixed_shifted_parameter(size: int, shift: float, value: float) -> tuple[np.n
     return row, float(value)
 
 
-def fixed_value(mesh: Mesh, n: int, state: int, value: float, phase: float = 0.0):
-    """The condition z_state(phase) = value (phase on a mesh point)."""
-    i, u = mesh.locate(np.array([phase]))
-    B, _ = mesh.basis.evaluate(u)
-    row = np.zeros(mesh.size * n + 2)
-    for j, node in enumerate(mesh.node_index[i[0]]):
-        row[node * n + state] += B[0, j]
-    return row, float(value)
-
-
 @dataclass
 class NewtonResult:
     """The outcome of one Newton solve. ``reason`` says why it stopped ("converged" or the
     failure: singular Jacobian, non-finite values, non-positive period, divergence, too many
-    iterations); ``residual`` max|F| at the returned u; ``history`` max|du| per iteration."""
+    iterations); ``residual`` max|F| at the returned u; ``history`` max|du| per iteration;
+    ``factorizations`` how many Jacobians were assembled and factorised; ``factor`` the last
+    factorisation (a :func:`factorise` solver, None for least squares), which
+    :func:`tangent` can reuse."""
 
     u: np.ndarray
     ok: bool
@@ -565,16 +620,41 @@ class NewtonResult:
     reason: str
     seconds: float = 0.0
     history: list[float] = field(default_factory=list)
+    factorizations: int = 0
+    factor: Optional[object] = field(default=None, repr=False)
+
+
+#: sparse LU options for the collocation matrices: the minimum degree ordering of A^T + A with
+#: a weak diagonal preference (SuperLU's symmetric mode) gives about 0.6 of the fill of the
+#: default COLAMD ordering on these matrices; partial pivoting still takes over where the
+#: diagonal is smaller than DIAG_PIVOT times the column's largest entry
+DIAG_PIVOT = 0.01
+
+
+def factorise(M: sp.spmatrix):
+    """The sparse LU of a square matrix M: an object with ``solve(b)`` (SuperLU)."""
+    with np.errstate(all="ignore"):
+        return spla.splu(sp.csc_matrix(M), permc_spec="MMD_AT_PLUS_A",
+                         diag_pivot_thresh=DIAG_PIVOT, options={"SymmetricMode": True})
+
+
+#: chord Newton (``newton(chord=True)``): a step that shrinks by less than this factor against
+#: the one before has the Jacobian re-assembled and re-factorised at the current point
+CHORD_RATE = 0.25
 
 
 def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
            conditions: Sequence[tuple[np.ndarray, float]], *, tol: float = STEP_TOL,
-           maxit: int = MAXIT) -> NewtonResult:
+           maxit: int = MAXIT, chord: bool = False) -> NewtonResult:
     """Newton on [collocation; phase; conditions] from u0 (see the module docstring).
 
     ``conditions``: rows c (len(u),) with values v, meaning c . u = v. Square systems are
     solved by sparse LU, overdetermined ones by least squares (dense; meant for small
-    problems with an extra condition)."""
+    problems with an extra condition). ``chord``: keep a factorisation while the steps
+    shrink by CHORD_RATE or more (each such step costs one residual and one solve, not an
+    assembly and a factorisation); ``maxit`` then counts factorisations, and the steps are at
+    most 3 ``maxit``. The divergence and round-off stall tests look at steps taken with a
+    fresh Jacobian only."""
     t0 = time.perf_counter()
     u = np.array(u0, dtype=float, copy=True)
     C = np.array([c for c, _ in conditions], dtype=float).reshape(len(conditions), u.size)
@@ -583,12 +663,17 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
     if rows < u.size:
         raise CollocationError(f"{rows} equations for {u.size} unknowns: add a condition")
     history: list[float] = []
+    fresh_steps: list[float] = []
     reason = f"no convergence in {maxit} iterations"
     ok = False
-    F = None
-    for it in range(1, maxit + 1):
+    F = solver = None
+    factorizations = 0
+    refresh = True
+    for it in range(1, (3 * maxit if chord else maxit) + 1):
+        if refresh and factorizations >= maxit:
+            break
         try:
-            R, J = bvp.evaluate(mesh, u, ref)
+            R, J = bvp.evaluate(mesh, u, ref, jacobian=refresh)
         except CollocationError as exc:
             reason = str(exc)
             break
@@ -596,23 +681,24 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
             reason = f"the system cannot be evaluated: {exc}"
             break
         F = np.concatenate((R, C @ u - cv))
-        if not np.all(np.isfinite(F)) or not np.all(np.isfinite(J.data)):
+        if not np.all(np.isfinite(F)) or (refresh and not np.all(np.isfinite(J.data))):
             reason = "non-finite residual or Jacobian"
             break
-        Jf = sp.vstack([J, sp.csr_matrix(C)], format="csc")
-        try:
-            if rows == u.size:
-                with np.errstate(all="ignore"):
-                    du = spla.splu(Jf).solve(-F)
-            else:
-                du = np.linalg.lstsq(Jf.toarray(), -F, rcond=None)[0]
-        except RuntimeError as exc:
-            reason = f"singular Jacobian ({exc})"
-            break
+        if refresh:
+            factorizations += 1
+            try:
+                solver = _newton_solver(J, C, rows == u.size)
+            except RuntimeError as exc:
+                reason = f"singular Jacobian ({exc})"
+                break
+        with np.errstate(all="ignore"):
+            du = solver.solve(-F)
         if not np.all(np.isfinite(du)):
             reason = "singular Jacobian (non-finite Newton step)"
             break
         step = float(np.max(np.abs(du)))
+        fresh = refresh
+        refresh = not chord or (bool(history) and step > CHORD_RATE * history[-1])
         history.append(step)
         u += du
         if u[-2] <= 0.0:
@@ -623,13 +709,42 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
             ok = True
             reason = "converged"
             break
-        if it >= 3 and step <= STALL_TOL * scale and step > 0.5 * history[-2]:
+        if not fresh:
+            continue
+        fresh_steps.append(step)
+        if len(fresh_steps) >= 3 and step <= STALL_TOL * scale and step > 0.5 * fresh_steps[-2]:
             ok = True                 # stagnation at the round-off level of a stiff problem
             reason = "converged (round-off)"
             break
-        if it >= 3 and step > 2.0 * history[0] and step > history[-2]:
+        if len(fresh_steps) >= 3 and step > 2.0 * history[0] and step > fresh_steps[-2]:
             reason = f"diverging (Newton step grew from {history[0]:.3g} to {step:.3g})"
             break
+    ok, residual, reason = _final_residual(bvp, mesh, u, ref, C, cv, ok, reason, F)
+    return NewtonResult(u=u, ok=ok, iterations=len(history), residual=residual, reason=reason,
+                        seconds=time.perf_counter() - t0, history=history,
+                        factorizations=factorizations,
+                        factor=solver if isinstance(solver, spla.SuperLU) else None)
+
+
+class _LeastSquares:
+    """The least-squares solve of an overdetermined Newton system (dense)."""
+
+    def __init__(self, M: np.ndarray):
+        self.M = M
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return np.linalg.lstsq(self.M, b, rcond=None)[0]
+
+
+def _newton_solver(J: sp.spmatrix, C: np.ndarray, square: bool):
+    """A solver of [J; C] du = b: the sparse LU if square, else least squares."""
+    Jf = sp.vstack([J, sp.csr_matrix(C)], format="csc")
+    return factorise(Jf) if square else _LeastSquares(Jf.toarray())
+
+
+def _final_residual(bvp, mesh, u, ref, C, cv, ok, reason, F):
+    """(ok, max|F|, reason) at the end of :func:`newton`: a converged u must have a small
+    residual (a least-squares iteration can stall where |F| is smallest but not 0)."""
     residual = math.inf
     if ok:
         try:
@@ -645,21 +760,56 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
                           f"too far away)")
     elif F is not None:
         residual = float(np.max(np.abs(F)))
-    return NewtonResult(u=u, ok=ok, iterations=len(history), residual=residual, reason=reason,
-                        seconds=time.perf_counter() - t0, history=history)
+    return ok, residual, reason
 
 
 def tangent(bvp: PeriodicBVP, mesh: Mesh, u: np.ndarray, ref: Profile,
-            previous: np.ndarray, weights: np.ndarray) -> np.ndarray:
+            previous: np.ndarray, weights: np.ndarray, factor=None) -> np.ndarray:
     """The unit tangent (weighted norm) of the branch at u: J t = 0 (collocation and phase
-    rows), <previous, t>_W = 1, so it points the way the branch was going."""
+    rows), <previous, t>_W = 1, so it points the way the branch was going.
+
+    ``factor``: the last factorisation of a Newton solve that ended at u (NewtonResult);
+    the tangent system differs from that one's matrix by a few rows and by the small step
+    since, so GMRES preconditioned with it solves it in a few iterations
+    (:func:`preconditioned_solve`); a fresh LU where it does not."""
     _, J = bvp.evaluate(mesh, u, ref)
     row = sp.csr_matrix((previous * weights)[None, :])
-    M = sp.vstack([J, row], format="csc")
+    M = sp.vstack([J, row], format="csr")
     rhs = np.zeros(M.shape[0])
     rhs[-1] = 1.0
-    with np.errstate(all="ignore"):
-        t = spla.splu(M).solve(rhs)
+    t = None if factor is None else preconditioned_solve(M, rhs, factor)
+    if t is None:
+        try:
+            lu = factorise(M)
+        except RuntimeError as exc:
+            raise CollocationError(f"singular Jacobian while computing the branch tangent "
+                                   f"({exc})") from None
+        with np.errstate(all="ignore"):
+            t = lu.solve(rhs)
     if not np.all(np.isfinite(t)):
         raise CollocationError("singular Jacobian while computing the branch tangent")
     return t / math.sqrt(float(t @ (weights * t)))
+
+
+#: :func:`preconditioned_solve` accepts x when max|M x - b| <= KRYLOV_TOL ||M||_inf max|x|
+#: (what a direct sparse LU leaves, with a margin of about 100)
+KRYLOV_TOL = 1.0e-14
+#: GMRES iterations it allows
+KRYLOV_MAXIT = 30
+
+
+def preconditioned_solve(M: sp.spmatrix, b: np.ndarray, factor) -> Optional[np.ndarray]:
+    """M x = b by GMRES with the preconditioner ``factor.solve`` (the LU of a nearby
+    matrix), or None if the residual does not reach KRYLOV_TOL in KRYLOV_MAXIT iterations."""
+    norm_M = float(abs(M).sum(axis=1).max())
+    if not (norm_M > 0.0 and math.isfinite(norm_M)):
+        return None
+    P = spla.LinearOperator(M.shape, matvec=factor.solve, dtype=float)
+    with np.errstate(all="ignore"):
+        x0 = factor.solve(b)
+        x, _ = spla.gmres(M, b, x0=x0, M=P, rtol=1e-15, atol=0.0, restart=KRYLOV_MAXIT,
+                          maxiter=1)
+    if not np.all(np.isfinite(x)):
+        return None
+    err = float(np.max(np.abs(M @ x - b)))
+    return x if err <= KRYLOV_TOL * norm_M * float(np.max(np.abs(x))) else None

@@ -14,7 +14,8 @@ turning point in p is followed round, not stopped at); predictor u_k + ds t_k; c
 with the phase condition against the previous orbit and <t_k, u - u_pred>_W = 0. The inner
 product W is int <z, z'> ds + T T' + p p'. Step control: a step is rejected (ds halved) if
 Newton fails, the tangent turns by more than ``max_turn`` or the period or the parameter jump
-too far; ds grows by 1.5 after easy steps (at most 3 iterations) and shrinks after hard ones.
+too far; ds grows by 1.5 after easy steps (one factorisation, at most 4 chord steps) and
+shrinks after hard ones.
 The mesh is adapted every ``adapt_every`` points (:func:`collocation.adapted_mesh`), the
 orbit re-corrected on the new mesh at fixed p.
 
@@ -248,7 +249,7 @@ class _Runner:
     """The continuation loop of one branch (see the module docstring)."""
 
     def __init__(self, bvp, branch: OrbitBranch, settings: ContinuationSettings,
-                 lo: float, hi: float, progress: Optional[Callable] = None,
+                 lo: float, hi: float, *, progress: Optional[Callable] = None,
                  hopf_points: Sequence = (), save: Optional[Callable] = None):
         #: ``save(branch, state)``: keep the branch so far and the loop's state (a dict),
         #: every SAVE_EVERY seconds; :meth:`resume` continues from them bit for bit
@@ -262,7 +263,8 @@ class _Runner:
         self.n = bvp.n
 
     def newton(self, mesh, u0, ref, conds, maxit=None):
-        r = co.newton(self.bvp, mesh, u0, ref, conds, maxit=maxit or self.st.newton_maxit)
+        r = co.newton(self.bvp, mesh, u0, ref, conds, maxit=maxit or self.st.newton_maxit,
+                      chord=True)
         self.branch.newton_steps += r.iterations
         self.branch.newton_seconds += r.seconds
         return r
@@ -300,7 +302,8 @@ class _Runner:
             br.seconds = time.perf_counter() - t_start
             return br
         try:
-            t1 = co.tangent(bvp, mesh, r.u, co.unpack(mesh, r.u, self.n)[0], t0, W)
+            t1 = co.tangent(bvp, mesh, r.u, co.unpack(mesh, r.u, self.n)[0], t0, W,
+                            factor=r.factor)
         except co.CollocationError as exc:
             br.end, br.end_kind = f"singular start: {exc}", "failure"
             br.failures.append(Failure(str(exc), br.hopf_value, br.hopf_period, st.amplitude, 0))
@@ -367,7 +370,8 @@ class _Runner:
                     ok, why = False, f"parameter jumped by {dp:.3g}"
             if ok:
                 try:
-                    t_new = co.tangent(bvp, mesh, r.u, co.unpack(mesh, r.u, n)[0], t, W)
+                    t_new = co.tangent(bvp, mesh, r.u, co.unpack(mesh, r.u, n)[0], t, W,
+                                       factor=r.factor)
                 except co.CollocationError as exc:
                     ok, why = False, str(exc)
             if ok and at_end is None:
@@ -402,9 +406,9 @@ class _Runner:
             if self.progress is not None:
                 self.progress(br, new)
             taken = ds
-            if r.iterations <= 3:
+            if _easy(r):
                 ds = min(st.step_max, 1.5 * ds)
-            elif r.iterations >= 6:
+            elif _hard(r):
                 ds *= 0.7
             moved = abs(new.parameter - cur.parameter)
             if moved > 0:             # p should move by at most dp_max per step
@@ -451,7 +455,8 @@ class _Runner:
             r = self.newton(mesh, u_pred, ref, [_arclength_condition(a.tangent, W, u_pred)])
             if not r.ok:
                 return None
-            t = co.tangent(self.bvp, mesh, r.u, co.unpack(mesh, r.u, n)[0], a.tangent, W)
+            t = co.tangent(self.bvp, mesh, r.u, co.unpack(mesh, r.u, n)[0], a.tangent, W,
+                           factor=r.factor)
             return float(t[-1]), r.u
 
         lo, hi = 0.0, b.arclength - a.arclength
@@ -536,7 +541,8 @@ class _Runner:
         W = co.weight_vector(mesh, self.n)
         t_prev = _remesh(pt.tangent, pt.mesh, mesh, self.n)
         try:
-            t_new = co.tangent(self.bvp, mesh, r.u, co.unpack(mesh, r.u, self.n)[0], t_prev, W)
+            t_new = co.tangent(self.bvp, mesh, r.u, co.unpack(mesh, r.u, self.n)[0], t_prev, W,
+                               factor=r.factor)
         except co.CollocationError:
             return None
         return OrbitPoint(u=r.u, mesh=mesh, n=self.n, tangent=t_new,
@@ -568,6 +574,18 @@ class _Runner:
             br.specials.append(SpecialPoint(
                 kind, k, a.parameter + w * (b.parameter - a.parameter),
                 a.period + w * (b.period - a.period), complex(mu_a + w * (mu_b - mu_a))))
+
+
+def _easy(r: co.NewtonResult) -> bool:
+    """A corrector that needed one factorisation and few chord steps (the predictor was
+    within the quadratic range of a full Newton that takes at most 3 steps): ds may grow."""
+    return r.factorizations <= 1 and r.iterations <= 4
+
+
+def _hard(r: co.NewtonResult) -> bool:
+    """A corrector that needed 3 or more factorisations or 8 steps (as a full Newton with 6
+    or more steps): ds shrinks."""
+    return r.factorizations >= 3 or r.iterations >= 8
 
 
 def _through_zero(a: OrbitPoint, b: OrbitPoint, samples: int = 256) -> bool:
@@ -652,24 +670,26 @@ def _crossings(a: Multipliers, b: Multipliers) -> list[tuple[str, complex, compl
     return out
 
 
-def continue_from_hopf(bvp: co.PeriodicBVP, index: int, hopf, x_e: np.ndarray,
-                       lo: float, hi: float, settings: ContinuationSettings = ContinuationSettings(),
-                       progress: Optional[Callable] = None,
-                       hopf_points: Sequence = (), save: Optional[Callable] = None,
-                       partial=None) -> OrbitBranch:
+def continue_from_hopf(bvp: co.PeriodicBVP, hopf, x_e: np.ndarray, *, lo: float, hi: float,
+                       index: int = 0,
+                       settings: ContinuationSettings = ContinuationSettings(),
+                       progress: Optional[Callable] = None, hopf_points: Sequence = (),
+                       save: Optional[Callable] = None, partial=None) -> OrbitBranch:
     """The branch of periodic orbits from ``hopf`` (a :class:`roa_cli.bifurcation.hopf.HopfPoint`,
     or any object with value, omega, vector, direction) followed within [lo, hi].
 
-    ``x_e``: the equilibrium at the Hopf point; ``hopf_points``: all Hopf points (to name the
-    one where the branch ends, if it does); ``progress(branch, point)`` after each orbit;
-    ``save(branch, state)`` keeps the branch so far now and then (_Runner), and ``partial``,
-    such a (branch, state), is continued instead of starting at the Hopf point."""
+    ``x_e``: the equilibrium at the Hopf point; ``index``: the branch's number (the Hopf
+    point's in the list); ``hopf_points``: all Hopf points (to name the one where the branch
+    ends, if it does); ``progress(branch, point)`` after each orbit; ``save(branch, state)``
+    keeps the branch so far now and then (_Runner), and ``partial``, such a (branch, state),
+    is continued instead of starting at the Hopf point."""
     branch = OrbitBranch(index=index, parameter=bvp.parameter, hopf_value=float(hopf.value),
                          hopf_omega=float(hopf.omega), hopf_direction=str(hopf.direction))
     if partial is not None:
         branch = partial[0]
     try:
-        runner = _Runner(bvp, branch, settings, lo, hi, progress, hopf_points, save)
+        runner = _Runner(bvp, branch, settings, lo, hi, progress=progress,
+                         hopf_points=hopf_points, save=save)
         if partial is not None:
             return runner.resume(partial[1])
         return runner.run(x_e, hopf.vector)

@@ -31,7 +31,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from roa_cli.bifurcation.collocation import Mesh, PeriodicBVP, unpack
+from roa_cli.bifurcation.collocation import (Mesh, PeriodicBVP, coupling_entries,
+                                             derivative_entries, unpack)
 from roa_cli.errors import RoaError
 
 #: largest monodromy matrix whose full spectrum is computed densely
@@ -99,33 +100,24 @@ def monodromy_parts(bvp: PeriodicBVP, mesh: Mesh, u: np.ndarray):
     local = iv[:, None] * m + np.arange(m + 1)[None, :]          # unwrapped, 0 .. N
     own_e = J * N + local                                          # extended node numbers
     Pc, Dc = b.P[q], b.D[q] / mesh.h[iv][:, None]
-    eye = np.eye(n)
-    rows_base = np.arange(N)[:, None] * n + np.arange(n)[None, :]
-    own = Dc[:, None, :, None] * eye[None, :, None, :] \
-        - T * d["A0"][:, :, None, :] * Pc[:, None, :, None]
-    R = [np.broadcast_to(rows_base[:, :, None, None], own.shape)]
-    E = [np.broadcast_to(own_e[:, None, :, None], own.shape)]
-    Cst = [np.broadcast_to(np.arange(n)[None, None, None, :], own.shape)]
-    V = [own]
+    # entries with columns e n + b in extended node numbers e (shifted to e0 below)
+    parts = [derivative_entries(Dc, own_e, n),
+             coupling_entries(-T * d["A0"], Pc, own_e, n)]
+    lowest = [int(own_e.min())]
     for k in range(taus.size):
         s = d["s"][k]                                              # c - tau_k / T, >= -r
         copy = np.floor(s)
         i, _ = mesh.locate(s - copy)
         e = (copy.astype(int) + J)[:, None] * N + i[:, None] * m + np.arange(m + 1)[None, :]
-        blk = -T * d["A"][k][:, :, None, :] * d["Bs"][k][:, None, :, None]
-        R.append(np.broadcast_to(rows_base[:, :, None, None], blk.shape))
-        E.append(np.broadcast_to(e[:, None, :, None], blk.shape))
-        Cst.append(np.broadcast_to(np.arange(n)[None, None, None, :], blk.shape))
-        V.append(blk)
-    rows = np.concatenate([x.ravel() for x in R])
-    enodes = np.concatenate([x.ravel() for x in E])
-    comps = np.concatenate([x.ravel() for x in Cst])
-    vals = np.concatenate([x.ravel() for x in V])
-    if np.any(enodes < 0):
+        lowest.append(int(e.min()))
+        parts.append(coupling_entries(-T * d["A"][k], d["Bs"][k], e, n))
+    rows = np.concatenate([r for r, _, _ in parts])
+    ecols = np.concatenate([c for _, c, _ in parts])
+    vals = np.concatenate([v for _, _, v in parts])
+    if min(lowest) < 0:
         raise FloquetError("a delayed point lies before the extended mesh")
-    e0 = int(enodes.min())
-    e0 = min(e0, J * N)
-    cols = (enodes - e0) * n + comps
+    e0 = min(min(lowest), J * N)
+    cols = ecols - e0 * n
     width = ((J + 1) * N - e0 + 1) * n
     B = sp.csc_matrix((vals, (rows, cols)), shape=(N * n, width))
     split = (J * N - e0 + 1) * n

@@ -197,7 +197,7 @@ def sampled_min_state_norm(profile: co.Profile, period: float, x_e: np.ndarray, 
     window = maximum_filter1d(hist, size=size, mode="wrap", origin=(size - 1) // 2)
     window = np.maximum(window, norm.history_values(profile(phases - ratio) - x_e))
     r = norm.combine(window, point)
-    offsets = np.concatenate((-np.arange(w + 1) / samples, [-ratio]))
+    offsets = np.concatenate((-_window_candidates(hist, r, w) / samples, [-ratio]))
 
     def evaluate(tt):
         s = tt[:, None] / period + offsets[None, :]
@@ -205,6 +205,29 @@ def sampled_min_state_norm(profile: co.Profile, period: float, x_e: np.ndarray, 
         return norm.combine(H.max(axis=1), norm.point_values(profile(tt / period) - x_e))
 
     return _zoom_min(evaluate, phases * period, r, period, zooms)[0]
+
+
+def _window_candidates(hist: np.ndarray, r: np.ndarray, w: int) -> np.ndarray:
+    """The window offsets k (samples back, 0..w) that can hold the window's maximum at a time
+    :func:`_zoom_min` looks at, for :func:`sampled_min_state_norm`.
+
+    _zoom_min evaluates r(t) within 4/3 grid steps of its two best grid times j, so every
+    window sample moves by at most 4/3 h from a grid sample and its value by at most about
+    4/3 of the largest change between neighbouring grid samples, d. A sample more than 4 d
+    below the window's grid maximum (at j and its two neighbours on either side) cannot be
+    the maximum: the maximum over the offsets kept is the maximum over all w + 1, the same
+    number, for a fraction of the profile evaluations."""
+    samples = hist.size
+    d = float(np.max(np.abs(np.diff(np.concatenate((hist, hist[:1]))))))
+    k = np.arange(w + 1)
+    keep = np.zeros(w + 1, dtype=bool)
+    for j0 in np.argsort(r)[:2]:
+        for j in range(int(j0) - 2, int(j0) + 3):
+            vals = hist[(j - k) % samples]
+            keep |= vals >= vals.max() - 4.0 * d
+    if not np.all(np.isfinite(hist)):
+        keep[:] = True
+    return k[keep].astype(float)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -576,8 +599,8 @@ class OrbitAnalysis:
                 x_e = self.equilibrium_at(h.value)
                 save = None if checkpoint is None else \
                     (lambda b, state: checkpoint.save(b, None, state))
-                br = continue_from_hopf(self.bvp, k, h, x_e, self.lo, self.hi, self.settings,
-                                        hopf_points=hopf, save=save,
+                br = continue_from_hopf(self.bvp, h, x_e, lo=self.lo, hi=self.hi, index=k,
+                                        settings=self.settings, hopf_points=hopf, save=save,
                                         partial=None if checkpoint is None
                                         else checkpoint.partial(k))
                 curve = self.curve(br)

@@ -10,6 +10,7 @@ import pytest
 
 from roa_cli.bifurcation import collocation as co
 from roa_cli.system import compile_system
+from tests.bifurcation.conditions import fixed_value
 
 A = 1.3
 #: the closed-form example with an unfolding parameter sigma (0 at the orbit)
@@ -191,6 +192,31 @@ def test_jacobian_matches_finite_differences_delay_parameter(swing):
     assert np.max(np.abs(J.toarray() - Jfd)) < 1e-6 * np.max(np.abs(Jfd))
 
 
+def test_a_delay_only_parameter_reads_the_base_system_with_the_delay_moved(swing, make_study):
+    """tau of the swing study is the one delay and enters nowhere else: residual and Jacobian
+    at tau = 11.7 from the base system (compiled at tau = 20) with the delay moved are those
+    of the system compiled at 11.7, bit for bit; a parameter in the rhs, a delay that is a
+    constant depending on the parameter, or a second delay do not qualify."""
+    bvp = co.PeriodicBVP(compile_system(swing.system), "tau")
+    assert bvp.delay_only
+    mesh = co.Mesh([0, 0.1, 0.35, 0.5, 0.8, 1.0], 3)
+    s = mesh.nodes
+    Z = np.stack([0.5 * np.cos(2 * np.pi * s), -0.4 * np.sin(2 * np.pi * s + 0.3)], axis=1)
+    u = co.pack(co.Profile(mesh, Z), 7.3, 11.7)
+    ref = co.Profile(mesh, np.roll(Z, 2, axis=0))
+    R1, J1 = bvp.evaluate(mesh, u, ref)
+    bvp.delay_only = False
+    R2, J2 = bvp.evaluate(mesh, u, ref)
+    assert np.array_equal(R1, R2) and (J1 != J2).nnz == 0
+    assert not co.PeriodicBVP(compile_system(swing.system), "a").delay_only
+    st = make_study(["x"], {"b": 0.7, "c": 1.5}, {"x": "-x(t - d)"}, constants={"d": "b*c"})
+    assert not co.PeriodicBVP(compile_system(st.system), "b").delay_only
+    st = make_study(["x"], {"b": 0.7}, {"x": "-x(t - b) + 0.1*x(t - 2)"})
+    assert not co.PeriodicBVP(compile_system(st.system), "b").delay_only
+    st = make_study(["x"], {"b": 0.7}, {"x": "-b*x(t - b)"})
+    assert not co.PeriodicBVP(compile_system(st.system), "b").delay_only
+
+
 def test_jacobian_matches_finite_differences_coefficient_parameter(make_study):
     """Two delays, the parameter a coefficient that also sets one delay through a constant."""
     st = make_study(["x", "y"], {"b": 0.7, "c": 1.5},
@@ -219,7 +245,7 @@ def test_closed_form_orbit_period_and_profile(closed_bvp, L, m):
     mesh = co.Mesh.uniform(L, m)
     ref = cos_profile(mesh)
     u0 = co.pack(cos_profile(mesh, 1.03 * A, 0.1, 0.02), 2 * np.pi * 1.02, 0.02)
-    r = co.newton(closed_bvp, mesh, u0, ref, [co.fixed_value(mesh, 1, 0, A, 0.0)])
+    r = co.newton(closed_bvp, mesh, u0, ref, [fixed_value(mesh, 1, 0, A, 0.0)])
     assert r.ok, r.reason
     assert r.residual < 1e-10
     h = r.history
@@ -241,7 +267,7 @@ def test_the_plain_bvp_is_singular_in_the_amplitude_direction(closed_bvp):
     _, J = closed_bvp.evaluate(mesh, u, ref)
     J = J.toarray()
     plain = np.vstack([J, co.fixed_parameter(u.size, 0.0)[0]])
-    fixed = np.vstack([J, co.fixed_value(mesh, 1, 0, A, 0.0)[0]])
+    fixed = np.vstack([J, fixed_value(mesh, 1, 0, A, 0.0)[0]])
     sv_plain = np.linalg.svd(plain, compute_uv=False)
     sv_fixed = np.linalg.svd(fixed, compute_uv=False)
     assert sv_plain[-1] < 1e-6 * sv_plain[0]                        # discretisation level
@@ -260,7 +286,7 @@ def test_least_squares_with_an_extra_condition(closed_bvp):
     so instead of reporting success."""
     mesh = co.Mesh.uniform(20, 4)
     ref = cos_profile(mesh)
-    conds = lambda size: [co.fixed_parameter(size, 0.0), co.fixed_value(mesh, 1, 0, A, 0.0)]
+    conds = lambda size: [co.fixed_parameter(size, 0.0), fixed_value(mesh, 1, 0, A, 0.0)]
     near = co.pack(cos_profile(mesh, 1.01 * A, 0.01), 2 * np.pi * 1.01, 0.0)
     r = co.newton(closed_bvp, mesh, near, ref, conds(near.size))
     assert r.ok and abs(r.u[-2] - 2 * np.pi) < 1e-9
@@ -273,10 +299,10 @@ def test_newton_reports_why_it_failed(closed_bvp):
     mesh = co.Mesh.uniform(10, 3)
     ref = cos_profile(mesh)
     u0 = co.pack(cos_profile(mesh), -1.0, 0.0)
-    r = co.newton(closed_bvp, mesh, u0, ref, [co.fixed_value(mesh, 1, 0, A, 0.0)])
+    r = co.newton(closed_bvp, mesh, u0, ref, [fixed_value(mesh, 1, 0, A, 0.0)])
     assert not r.ok and "period must be positive" in r.reason
     u0 = co.pack(cos_profile(mesh, 1.2 * A, 0.3), 2 * np.pi, 0.0)
-    r = co.newton(closed_bvp, mesh, u0, ref, [co.fixed_value(mesh, 1, 0, A, 0.0)], maxit=2)
+    r = co.newton(closed_bvp, mesh, u0, ref, [fixed_value(mesh, 1, 0, A, 0.0)], maxit=2)
     assert not r.ok and "no convergence in 2 iterations" in r.reason
     with pytest.raises(co.CollocationError):
         co.newton(closed_bvp, mesh, u0, ref, [])

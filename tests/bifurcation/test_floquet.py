@@ -17,6 +17,7 @@ from roa_cli.bifurcation import floquet as fl
 from roa_cli.bifurcation.equilibria import linearise
 from roa_cli.bifurcation.roots import rightmost_roots
 from roa_cli.system import compile_system
+from tests.bifurcation.conditions import fixed_value
 
 A = 1.3
 
@@ -42,7 +43,7 @@ def closed_orbit():
     ref = co.Profile(mesh, (A * np.cos(2 * np.pi * s))[:, None])
     u0 = co.pack(co.Profile(mesh, (1.01 * A * np.cos(2 * np.pi * s + 0.01))[:, None]),
                  2 * np.pi, 0.0)
-    r = co.newton(bvp, mesh, u0, ref, [co.fixed_value(mesh, 1, 0, A, 0.0)])
+    r = co.newton(bvp, mesh, u0, ref, [fixed_value(mesh, 1, 0, A, 0.0)])
     assert r.ok
     return bvp, mesh, r.u
 
@@ -77,7 +78,7 @@ def test_closed_form_multipliers_converge_with_the_mesh(closed_orbit):
         s = mesh.nodes
         prof = co.Profile(mesh, (A * np.cos(2 * np.pi * s))[:, None])
         r = co.newton(bvp, mesh, co.pack(prof, 2 * np.pi, 0.0), prof,
-                      [co.fixed_value(mesh, 1, 0, A, 0.0)])
+                      [fixed_value(mesh, 1, 0, A, 0.0)])
         M = fl.multipliers(bvp, mesh, r.u)
         errs.append(np.min(np.abs(M.values - exact)) / abs(exact))
     assert errs[1] < errs[0] / 20

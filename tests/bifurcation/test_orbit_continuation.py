@@ -73,8 +73,10 @@ def test_wright_hopf_coefficient_and_stability(wright):
     _, system = wright
     bvp = co.PeriodicBVP(system, "alpha")
     h = hopf(math.pi / 2, math.pi / 2, "destabilizing", [1.0])
-    br = cn.continue_from_hopf(bvp, 0, h, np.zeros(1), 0.0, 1.62, cn.ContinuationSettings(
-        intervals=20, degree=4, amplitude=1e-3, step=0.01, step_max=0.05))
+    br = cn.continue_from_hopf(bvp, h, np.zeros(1), lo=0.0, hi=1.62,
+                               settings=cn.ContinuationSettings(intervals=20, degree=4,
+                                                                amplitude=1e-3, step=0.01,
+                                                                step_max=0.05))
     assert br.end_kind == "range" and br.points[-1].parameter == 1.62
     assert br.emerges == 1 and br.criticality == "supercritical"
     eps, alpha = [], []
@@ -221,8 +223,8 @@ def test_newton_failures_are_reported_with_reason_and_place(wright):
     _, system = wright
     bvp = co.PeriodicBVP(system, "alpha")
     h = hopf(math.pi / 2, math.pi / 2, "destabilizing", [1.0])
-    br = cn.continue_from_hopf(bvp, 3, h, np.zeros(1), 0.0, 2.0,
-                               cn.ContinuationSettings(intervals=10, newton_maxit=1,
+    br = cn.continue_from_hopf(bvp, h, np.zeros(1), lo=0.0, hi=2.0, index=3,
+                               settings=cn.ContinuationSettings(intervals=10, newton_maxit=1,
                                                        step_min=0.03))
     assert br.end_kind == "failure"
     (fail,) = br.failures
@@ -231,8 +233,8 @@ def test_newton_failures_are_reported_with_reason_and_place(wright):
     assert fail.parameter == last.parameter and fail.period == last.period
     assert fail.after == len(br.points) - 1
     assert "alpha = " in br.end and "Newton failed after orbit" in br.end
-    br = cn.continue_from_hopf(bvp, 0, h, np.zeros(1), 0.0, 2.0,
-                               cn.ContinuationSettings(intervals=10, max_points=4))
+    br = cn.continue_from_hopf(bvp, h, np.zeros(1), lo=0.0, hi=2.0,
+                               settings=cn.ContinuationSettings(intervals=10, max_points=4))
     assert br.end_kind == "limit" and len(br.points) == 5 and not br.failures
 
 

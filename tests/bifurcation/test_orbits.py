@@ -110,3 +110,23 @@ def test_distance_to_orbit(profile):
     n = np.stack([-d[:, 1], d[:, 0]], axis=1)
     n /= np.linalg.norm(n, axis=1)[:, None]
     assert np.allclose(ob.distance_to_orbit(X + 1e-3 * n, profile), 1e-3, rtol=1e-3)
+
+
+@pytest.mark.parametrize("tau", [1.5, 4.0, 6.9])
+def test_sampled_min_norm_keeps_only_offsets_that_can_hold_the_max(profile, tau, monkeypatch):
+    """The window offsets kept by _window_candidates give the same number, bit for bit, as
+    all of them (the maximum over the window samples is attained among those kept)."""
+    x_e = np.array([0.05, -0.02])
+    for norm in (quotient(tau), make_norm(NormSpec(space="pc", history=("x1", "x2")),
+                                          ("x1", "x2"), tau)):
+        pruned = ob.sampled_min_state_norm(profile, T, x_e, norm)
+        kept = []
+        real = ob._window_candidates
+        monkeypatch.setattr(ob, "_window_candidates",
+                            lambda h, r, w: kept.append(real(h, r, w).size) or
+                            np.arange(w + 1, dtype=float))
+        full = ob.sampled_min_state_norm(profile, T, x_e, norm)
+        monkeypatch.undo()
+        assert pruned == full
+        w = int(math.floor(tau / T * 2048))
+        assert kept[0] < 0.2 * (w + 1)
