@@ -134,7 +134,9 @@ def multipliers(bvp: PeriodicBVP, mesh: Mesh, u: np.ndarray, *, dense_max: int =
     if not (np.all(np.isfinite(B_new.data)) and np.all(np.isfinite(B_hist.data))):
         raise FloquetError("non-finite entries in the variational equation")
     try:
-        lu = spla.splu(B_new.tocsc())
+        # in node order B_new is block lower triangular (a delayed point lies before its
+        # collocation point): the natural ordering keeps the LU's fill inside those blocks
+        lu = spla.splu(B_new.tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.01)
     except RuntimeError as exc:
         raise FloquetError(f"singular collocation matrix of the variational equation ({exc})")
     # the new state at history node e (e0 <= e <= J N) is the old one at e + N if e + N <= J N,
