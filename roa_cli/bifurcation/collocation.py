@@ -799,16 +799,18 @@ KRYLOV_MAXIT = 30
 
 
 def preconditioned_solve(M: sp.spmatrix, b: np.ndarray, factor) -> Optional[np.ndarray]:
-    """M x = b by GMRES with the preconditioner ``factor.solve`` (the LU of a nearby
-    matrix), or None if the residual does not reach KRYLOV_TOL in KRYLOV_MAXIT iterations."""
+    """M x = b by GMRES with the preconditioner ``factor.solve`` (the LU of a nearby matrix)
+    on the right, M P^-1 y = b, x = P^-1 y (GMRES then minimises the true residual; scipy's
+    left-preconditioned form stalls near 1e-11 here), or None if the residual does not reach
+    KRYLOV_TOL in KRYLOV_MAXIT iterations."""
     norm_M = float(abs(M).sum(axis=1).max())
     if not (norm_M > 0.0 and math.isfinite(norm_M)):
         return None
-    P = spla.LinearOperator(M.shape, matvec=factor.solve, dtype=float)
+    MP = spla.LinearOperator(M.shape, matvec=lambda v: M @ factor.solve(v), dtype=float)
     with np.errstate(all="ignore"):
-        x0 = factor.solve(b)
-        x, _ = spla.gmres(M, b, x0=x0, M=P, rtol=1e-15, atol=0.0, restart=KRYLOV_MAXIT,
+        y, _ = spla.gmres(MP, b, rtol=1e-15, atol=0.0, restart=KRYLOV_MAXIT,
                           maxiter=1)
+        x = factor.solve(y)
     if not np.all(np.isfinite(x)):
         return None
     err = float(np.max(np.abs(M @ x - b)))
