@@ -242,7 +242,7 @@ def solve_at(bvp: co.PeriodicBVP, a: OrbitPoint, b: OrbitPoint, condition,
     ua = a.u if a.mesh is b.mesh else co.pack(a.profile.on(b.mesh), a.period, a.parameter)
     u0 = (1.0 - weight) * ua + weight * b.u
     ref = co.unpack(b.mesh, u0, n)[0]
-    return co.newton(bvp, b.mesh, u0, ref, [condition(u0.size)], maxit=20)
+    return co.newton(bvp, b.mesh, u0, ref, [condition(u0.size)], maxit=20, chord=True)
 
 
 def refine_orbit(bvp: co.PeriodicBVP, mesh: co.Mesh, u: np.ndarray, condition,
@@ -253,7 +253,7 @@ def refine_orbit(bvp: co.PeriodicBVP, mesh: co.Mesh, u: np.ndarray, condition,
     new = co.adapted_mesh(prof, intervals=intervals, degree=degree)
     u0 = co.pack(prof.on(new), u[-2], u[-1])
     return new, co.newton(bvp, new, u0, co.unpack(new, u0, n)[0], [condition(u0.size)],
-                          maxit=20)
+                          maxit=20, chord=True)
 
 
 def best_phase_difference(p: co.Profile, q: co.Profile, samples: int = 1024) -> tuple[float, float]:
@@ -801,7 +801,8 @@ class OrbitAnalysis:
                     # an orbit at the target that no branch reached there: add it
                     u0 = co.pack(prof, Tq, tgt)
                     cond_t = (lambda size: co.fixed_parameter(size, tgt))
-                    rt = co.newton(self.bvp, mesh, u0, prof, [cond_t(u0.size)], maxit=20)
+                    rt = co.newton(self.bvp, mesh, u0, prof, [cond_t(u0.size)], maxit=20,
+                                   chord=True)
                     if not rt.ok:
                         failures.append(f"branch {br.index}: the image at the target of the "
                                         f"orbit at {self.parameter} = {pq:.8g} did not solve: "
