@@ -197,7 +197,7 @@ def sampled_min_state_norm(profile: co.Profile, period: float, x_e: np.ndarray, 
     window = maximum_filter1d(hist, size=size, mode="wrap", origin=(size - 1) // 2)
     window = np.maximum(window, norm.history_values(profile(phases - ratio) - x_e))
     r = norm.combine(window, point)
-    offsets = np.concatenate((-np.arange(w + 1) / samples, [-ratio]))
+    offsets = np.concatenate((-_window_candidates(hist, r, w) / samples, [-ratio]))
 
     def evaluate(tt):
         s = tt[:, None] / period + offsets[None, :]
@@ -205,6 +205,29 @@ def sampled_min_state_norm(profile: co.Profile, period: float, x_e: np.ndarray, 
         return norm.combine(H.max(axis=1), norm.point_values(profile(tt / period) - x_e))
 
     return _zoom_min(evaluate, phases * period, r, period, zooms)[0]
+
+
+def _window_candidates(hist: np.ndarray, r: np.ndarray, w: int) -> np.ndarray:
+    """The window offsets k (samples back, 0..w) that can hold the window's maximum at a time
+    :func:`_zoom_min` looks at, for :func:`sampled_min_state_norm`.
+
+    _zoom_min evaluates r(t) within 4/3 grid steps of its two best grid times j, so every
+    window sample moves by at most 4/3 h from a grid sample and its value by at most about
+    4/3 of the largest change between neighbouring grid samples, d. A sample more than 4 d
+    below the window's grid maximum (at j and its two neighbours on either side) cannot be
+    the maximum: the maximum over the offsets kept is the maximum over all w + 1, the same
+    number, for a fraction of the profile evaluations."""
+    samples = hist.size
+    d = float(np.max(np.abs(np.diff(np.concatenate((hist, hist[:1]))))))
+    k = np.arange(w + 1)
+    keep = np.zeros(w + 1, dtype=bool)
+    for j0 in np.argsort(r)[:2]:
+        for j in range(int(j0) - 2, int(j0) + 3):
+            vals = hist[(j - k) % samples]
+            keep |= vals >= vals.max() - 4.0 * d
+    if not np.all(np.isfinite(hist)):
+        keep[:] = True
+    return k[keep].astype(float)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -219,7 +242,7 @@ def solve_at(bvp: co.PeriodicBVP, a: OrbitPoint, b: OrbitPoint, condition,
     ua = a.u if a.mesh is b.mesh else co.pack(a.profile.on(b.mesh), a.period, a.parameter)
     u0 = (1.0 - weight) * ua + weight * b.u
     ref = co.unpack(b.mesh, u0, n)[0]
-    return co.newton(bvp, b.mesh, u0, ref, [condition(u0.size)], maxit=20)
+    return co.newton(bvp, b.mesh, u0, ref, [condition(u0.size)], maxit=20, chord=True)
 
 
 def refine_orbit(bvp: co.PeriodicBVP, mesh: co.Mesh, u: np.ndarray, condition,
@@ -230,7 +253,7 @@ def refine_orbit(bvp: co.PeriodicBVP, mesh: co.Mesh, u: np.ndarray, condition,
     new = co.adapted_mesh(prof, intervals=intervals, degree=degree)
     u0 = co.pack(prof.on(new), u[-2], u[-1])
     return new, co.newton(bvp, new, u0, co.unpack(new, u0, n)[0], [condition(u0.size)],
-                          maxit=20)
+                          maxit=20, chord=True)
 
 
 def best_phase_difference(p: co.Profile, q: co.Profile, samples: int = 1024) -> tuple[float, float]:
@@ -576,8 +599,8 @@ class OrbitAnalysis:
                 x_e = self.equilibrium_at(h.value)
                 save = None if checkpoint is None else \
                     (lambda b, state: checkpoint.save(b, None, state))
-                br = continue_from_hopf(self.bvp, k, h, x_e, self.lo, self.hi, self.settings,
-                                        hopf_points=hopf, save=save,
+                br = continue_from_hopf(self.bvp, h, x_e, lo=self.lo, hi=self.hi, index=k,
+                                        settings=self.settings, hopf_points=hopf, save=save,
                                         partial=None if checkpoint is None
                                         else checkpoint.partial(k))
                 curve = self.curve(br)
@@ -778,7 +801,8 @@ class OrbitAnalysis:
                     # an orbit at the target that no branch reached there: add it
                     u0 = co.pack(prof, Tq, tgt)
                     cond_t = (lambda size: co.fixed_parameter(size, tgt))
-                    rt = co.newton(self.bvp, mesh, u0, prof, [cond_t(u0.size)], maxit=20)
+                    rt = co.newton(self.bvp, mesh, u0, prof, [cond_t(u0.size)], maxit=20,
+                                   chord=True)
                     if not rt.ok:
                         failures.append(f"branch {br.index}: the image at the target of the "
                                         f"orbit at {self.parameter} = {pq:.8g} did not solve: "
