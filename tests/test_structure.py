@@ -37,8 +37,6 @@ EXEMPT = {
     "roa_cli.dde.solve:integrate": "compiled kernel's driver",
     "roa_cli.dde.solve:_advance": "compiled kernel's driver",
     "roa_cli.dde.stepper:rk_attempt": "the numpy twin of the kernels' step",
-    # not yet split (issue 24)
-    "roa_cli.bifurcation.continuation:continue_from_hopf": "not yet split",
 }
 
 

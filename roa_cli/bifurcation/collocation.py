@@ -719,7 +719,7 @@ def newton(bvp: PeriodicBVP, mesh: Mesh, u0: np.ndarray, ref: Profile,
         if len(fresh_steps) >= 3 and step > 2.0 * history[0] and step > fresh_steps[-2]:
             reason = f"diverging (Newton step grew from {history[0]:.3g} to {step:.3g})"
             break
-    ok, residual, reason = _final_residual(bvp, mesh, u, ref, C, cv, ok, reason, F)
+    ok, residual, reason = _final_residual(bvp, mesh, u, ref, C, cv, ok=ok, reason=reason, F=F)
     return NewtonResult(u=u, ok=ok, iterations=len(history), residual=residual, reason=reason,
                         seconds=time.perf_counter() - t0, history=history,
                         factorizations=factorizations,
@@ -742,7 +742,7 @@ def _newton_solver(J: sp.spmatrix, C: np.ndarray, square: bool):
     return factorise(Jf) if square else _LeastSquares(Jf.toarray())
 
 
-def _final_residual(bvp, mesh, u, ref, C, cv, ok, reason, F):
+def _final_residual(bvp, mesh, u, ref, C, cv, *, ok, reason, F):
     """(ok, max|F|, reason) at the end of :func:`newton`: a converged u must have a small
     residual (a least-squares iteration can stall where |F| is smallest but not 0)."""
     residual = math.inf
