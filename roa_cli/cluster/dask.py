@@ -341,7 +341,7 @@ class DaskExecutor:
         from roa_cli.store.pieces import target
 
         ts = target(sink)
-        calls, planned = rec.cut(shapes)
+        calls, planned = rec.cut(shapes, ts._piece_starts)
         args = [p + (ts,) for p in planned]
         encode = [self._encode(f, *a) for f, a in zip(s.futures, args)]
         self._planned[id(encode)] = args

@@ -188,17 +188,17 @@ def encode_kept(kept: dict, tids, k0, counts, quanta, rel, breaks, dt):
                          breaks=breaks, dt=dt)
 
 
-def cut(shapes: list[dict]):
+def cut(shapes: list[dict], piece_starts):
     """The merged sink calls of a batch's tasks (their :func:`shape` in slice order) and the
-    pieces (tids, k0, counts) the trajectory set cuts, split by the task that holds their
-    samples: (calls, [pieces of task 0, ...])."""
+    pieces (tids, k0, counts) the trajectory set cuts (its stretch starts ``piece_starts``),
+    split by the task that holds their samples: (calls, [pieces of task 0, ...])."""
     from roa_cli.store.pieces import Planner
 
     calls = merge(shapes)
     owned = [s["tally"][0] for s in shapes]
     tids = np.concatenate(owned) if owned else np.zeros(0, dtype=np.int64)
     task = np.repeat(np.arange(len(owned)), [t.size for t in owned])
-    planner = Planner(tids)
+    planner = Planner(tids, piece_starts)
     for kind, args in calls:
         if kind == "chunk":
             planner.chunk(args[0], args[1], args[2])

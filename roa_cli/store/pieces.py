@@ -2,9 +2,11 @@
 trajectory set by the one process that writes the run file.
 
 A trajectory set cuts each trajectory's samples into pieces by its staging rules
-(TrajectorySet.chunk, _after_staging, verdicts): a piece at the verdict, one early when a
-trajectory has buffered ``_FLUSH_SAMPLES``, and one of every buffered trajectory when the set
-holds more than ``_BUDGET_SAMPLES``. The last rule depends on the batch-mates, so a worker
+(TrajectorySet.chunk, _after_staging, _spill, verdicts): a piece at the verdict, one early when
+a trajectory has buffered ``_FLUSH_SAMPLES``, and one of every buffered trajectory when the set
+holds more than ``_BUDGET_SAMPLES``; an early piece ends at the last piece boundary its
+samples reach (the rest stays buffered), except past twice the budget, where everything
+buffered goes. The last rule depends on the batch-mates, so a worker
 holding a few rows of a batch cannot apply it. The cut needs only the sink calls' ids and
 counts, though: :class:`Planner` replays them (the client has them from every task of the
 batch) and gives the pieces (trajectory, k0, count) the set would make. A worker then encodes
@@ -38,7 +40,10 @@ class Planner:
     """The pieces a fresh trajectory set's staging cuts from a batch (every trajectory of it
     decided in the end, as ``integrate`` does), from the ids and counts of the sink calls."""
 
-    def __init__(self, ids):
+    def __init__(self, ids, piece_starts):
+        """``piece_starts``: the set's stretch starts (TrajectorySet._piece_starts), from
+        which early pieces end on the boundaries an unspilled run cuts."""
+        self.starts = np.asarray(piece_starts, dtype=np.int64)
         self.ids = np.unique(np.asarray(ids, dtype=np.int64))
         size = self.ids.size
         self.buffered = np.zeros(size, dtype=np.int64)
@@ -68,16 +73,24 @@ class Planner:
             self._spill(full)
         if self.live > tr._BUDGET_SAMPLES:
             self._spill(np.flatnonzero(self.buffered > 0))
+            if self.live > 2 * tr._BUDGET_SAMPLES:
+                self._spill(np.flatnonzero(self.buffered > 0), whole=True)
 
     def verdicts(self, ids) -> None:
-        self._spill(self._slots(ids))
+        self._spill(self._slots(ids), whole=True)
 
-    def _spill(self, s: np.ndarray) -> None:
+    def _spill(self, s: np.ndarray, whole: bool = False) -> None:
         s = s[self.buffered[s] > 0]
+        take = self.buffered[s].copy()
+        if not whole:        # an early piece ends at the last boundary its samples reach
+            ends = tr._piece_floor(self.first[s] + take, self.starts)
+            take = np.clip(ends - self.first[s], 0, take)
+            s, take = s[take > 0], take[take > 0]
         if s.size:
-            self._out.append((self.ids[s], self.first[s].copy(), self.buffered[s].copy()))
-            self.live -= int(self.buffered[s].sum())
-            self.buffered[s] = 0
+            self._out.append((self.ids[s], self.first[s].copy(), take))
+            self.live -= int(take.sum())
+            self.buffered[s] -= take
+            self.first[s] += take
 
     def pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(trajectory id, k0, count) of every piece cut so far, in the order cut."""

@@ -49,12 +49,12 @@ FAULTS = [
     ("a period of 0", lambda p: D.set_values(p, f"{B}/period", 0.0, 2),
      f"/{B}/period", "row 2 is 0.0: must be a finite period > 0"),
     ("profiles of another shape", lambda p: D.replace(p, f"{B}/profiles", np.zeros((3, 3))),
-     f"/{B}/profiles", "must be numbers of shape (P=51, 128, n=1), found float64"),
+     f"/{B}/profiles", "must be numbers of shape (P={P}, 128, n=1), found float64"),
     ("a NaN in a profile", lambda p: D.set_values(p, f"{T}/profiles", np.nan, (0, 5, 0)),
      f"/{T}/profiles", "element (0, 5, 0) is nan: must be finite"),
-    ("a special point beyond the branch", lambda p: D.set_values(
-        p, f"{B}/special_points/index", 50, 0),
-     f"/{B}/special_points/index", "row 0 is 50: must be an index in 0..49"),
+    ("a special point beyond the branch", lambda p, P: D.set_values(
+        p, f"{B}/special_points/index", P - 1, 0),
+     f"/{B}/special_points/index", "row 0 is {P1}: must be an index in 0..{P2}"),
     ("a special point of an unknown kind", lambda p: _retext(
         p, f"{B}/special_points/kind", ["cusp"]),
      f"/{B}/special_points/kind", "row 0 is 'cusp': must be one of fold"),
@@ -62,8 +62,8 @@ FAULTS = [
      f"/{T}/branch", "row 0 is 3: must name a stored branch"),
     ("the target's multipliers deleted", lambda p: D.delete(p, f"{T}/multipliers"),
      f"/{T}/multipliers", "the dataset is missing"),
-    ("a short column", lambda p: D.replace(p, f"{B}/unstable", np.zeros(50, dtype="i4")),
-     f"/{B}/unstable", "must be integers of shape (P=51,)"),
+    ("a short column", lambda p, P: D.replace(p, f"{B}/unstable", np.zeros(P - 1, dtype="i4")),
+     f"/{B}/unstable", "must be integers of shape (P={P},)"),
     ("a byte flipped in the min_norm curve", lambda p: D.flip_in(p, f"{B}/min_norm"),
      f"/{B}/min_norm", "checksum"),
     ("a byte flipped in a verdict text", lambda p: D.flip_in(p, f"{T}/simulation_verdict"),
@@ -87,7 +87,13 @@ def _retext(p, name, items):
 def test_faults_of_the_orbits_are_found(orbit_run, tmp_path, name, damage, where, what):
     bad = tmp_path / "bad.h5"
     shutil.copy(orbit_run, bad)
-    damage(bad)
+    with h5py.File(orbit_run, "r") as f:
+        P = f[f"{B}/period"].shape[0]             # the orbits the continuation stored
+    if damage.__code__.co_argcount == 2:
+        damage(bad, P)
+    else:
+        damage(bad)
+    what = what.format(P=P, P1=P - 1, P2=P - 2)
     found = first_problem(bad)
     assert found is not None and found[0] == where and what in found[1], found
 
