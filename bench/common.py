@@ -306,3 +306,22 @@ def emit(result: dict) -> None:
     result["process_cpu"] = use.ru_utime + use.ru_stime
     sys.stdout.write(json.dumps(result) + "\n")
     sys.stdout.flush()
+
+
+def timed_process(cmd: list[str], env: dict | None = None,
+                  cwd: str | os.PathLike | None = None) -> tuple[int, str, str, dict]:
+    """Run ``cmd`` as one whole process: (returncode, stdout, stderr, {wall_s, cpu_s,
+    peak_rss_mb}) of that process alone (os.wait4's accounting of the child)."""
+    import tempfile
+    import time
+
+    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, env=env, cwd=cwd)
+        _, status, ru = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        fo.seek(0)
+        fe.seek(0)
+        return (os.waitstatus_to_exitcode(status), fo.read().decode(), fe.read().decode(),
+                {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
+                 "peak_rss_mb": ru.ru_maxrss / 1024})

@@ -42,6 +42,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
+import common as C  # noqa: E402
 import result_files  # noqa: E402
 
 STUDY = ROOT / "studies" / "swing.yaml"
@@ -101,18 +102,8 @@ def command(name: str, study: Path, out: Path) -> list[str]:
 
 
 def timed(cmd: list[str]) -> tuple[int, str, str, dict]:
-    """Run cmd; (returncode, stdout, stderr, {wall, cpu, peak_rss_mb}) of that process alone."""
-    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, cwd=ROOT)
-        _, status, ru = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        fo.seek(0)
-        fe.seek(0)
-        return (proc.returncode, fo.read().decode(), fe.read().decode(),
-                {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
-                 "peak_rss_mb": ru.ru_maxrss / 1024})
+    """Run cmd in the checkout; (returncode, stdout, stderr, {wall, cpu, peak_rss_mb})."""
+    return C.timed_process(cmd, cwd=ROOT)
 
 
 def run_one(name: str, keep: bool = False, workdir: Path | None = None) -> dict:

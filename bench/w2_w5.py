@@ -19,15 +19,14 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
+import common as C  # noqa: E402
 import result_files  # noqa: E402
 ROA = str(Path(sys.executable).with_name("roa"))
 SWING = ROOT / "studies" / "swing.yaml"
@@ -86,19 +85,10 @@ def shown(cmd: list[str], work: Path) -> str:
 def timed(cmd: list[str]) -> dict:
     """Run cmd; wall, CPU (user + system) and peak RSS of that process alone."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, cwd=ROOT, env=env)
-        _, status, ru = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        fo.seek(0)
-        fe.seek(0)
-        rc = os.waitstatus_to_exitcode(status)
-        out, err = fo.read().decode(), fe.read().decode()
+    rc, out, err, tm = C.timed_process(cmd, env=env, cwd=ROOT)
     if rc != 0:
         raise SystemExit(f"{' '.join(cmd)} exited {rc}\n{err[-3000:]}")
-    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024,
-            "stdout": json.loads(out) if out.strip().startswith("{") else out[-2000:]}
+    return {**tm, "stdout": json.loads(out) if out.strip().startswith("{") else out[-2000:]}
 
 
 def scan_counts(path: Path) -> dict:
@@ -176,8 +166,6 @@ def render_section(data: dict) -> list[str]:
 
 
 def main(argv: list[str]) -> None:
-    import common as C
-
     names = argv or ["W2", "W3", "W4", "W5"]
     data = result_files.load("w2w5", {"runs": {}})
     data.pop("summarised", None)

@@ -28,7 +28,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -52,18 +51,10 @@ ERROR_POINTS = ((0.3, 0.2), (-0.5, 0.1), (0.1, -0.6), (0.6, 0.3), (-0.2, -0.4))
 
 def timed(cmd: list[str], env: dict | None = None, cwd: str | None = None) -> dict:
     """One whole process: wall, CPU (user + system) and stdout."""
-    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, env=env, cwd=cwd)
-        _, status, ru = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        fo.seek(0)
-        fe.seek(0)
-        out, err = fo.read().decode(), fe.read().decode()
-    rc = os.waitstatus_to_exitcode(status)
+    rc, out, err, tm = C.timed_process(cmd, env=env, cwd=cwd)
     if rc != 0:
         raise SystemExit(f"{' '.join(cmd)} exited {rc}:\n{err[-2000:]}")
-    return {"wall": wall, "cpu": ru.ru_utime + ru.ru_stime, "stdout": out}
+    return {"wall": tm["wall_s"], "cpu": tm["cpu_s"], "stdout": out}
 
 
 def build(work: Path) -> dict:
