@@ -11,6 +11,7 @@ roa_cli.report.figures.plot_probe.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Optional, Sequence
@@ -123,10 +124,38 @@ def best_bound(run_path: str, study) -> Optional[dict]:
                                      f"{'; '.join(conflicts)}; its bounds do not apply to "
                                      "this one", file=run_path)
         table = collect(f)
-    b = table.best()
-    if b is None:
-        return {"R_hat": None, "source": None, "name": None, "file": run_path}
+        b = table.best()
+        if b is None:
+            return _sweep_bound(f, study, run_path)
     return {"R_hat": b.value, "source": b.source, "name": b.name, "file": run_path}
+
+
+def _sweep_bound(f, study, run_path: str) -> dict:
+    """The best bound of a sweep file at the study's own value of the swept parameter: the
+    smallest primary R_hat or verified R_hat^T of that value's families (the sweep's bounds
+    at other values do not apply to this study); ``note`` says why there is none."""
+    from roa_cli.sweep import read_sweep
+
+    none = {"R_hat": None, "source": None, "name": None, "file": run_path}
+    sw = read_sweep(f)
+    if sw is None:
+        return none
+    value = float(study.system.parameters.get(sw.parameter, math.nan))
+    at = [p for p in sw.points if math.isclose(p.value, value, rel_tol=1e-12, abs_tol=1e-300)]
+    if not at:
+        return {**none, "note": f"its sweep over {sw.parameter} has no value at the study's "
+                                f"{sw.parameter} = {value:g}"}
+    best = None
+    for fam in at[0].families.values():
+        for bound, source in ((fam.R_hat, "sweep primary"),
+                              (fam.R_hat_T if fam.verified else None, "sweep secondary")):
+            if bound is not None and (best is None or bound < best[0]):
+                best = (bound, source, fam.name)
+    if best is None:
+        return {**none, "note": f"its sweep has no bound at {sw.parameter} = {value:g} "
+                                f"({at[0].status})"}
+    return {"R_hat": best[0], "source": f"{best[1]} at {sw.parameter} = {value:g}",
+            "name": best[2], "file": run_path}
 
 
 def probe(study, spec, *, solver_overrides: Optional[dict] = None,

@@ -81,7 +81,8 @@ def test_command(study, phi, run, plot, t_end, backend, absolute, as_json):
                        "model and bounds nothing (the scan does not simulate such functions)")
         if best is not None:
             if best["R_hat"] is None:
-                click.echo(f"best known bound: none in {run}")
+                why = f": {best['note']}" if best.get("note") else ""
+                click.echo(f"best known bound: none in {run}{why}")
             else:
                 rel = "below" if res.below_best else "not below"
                 click.echo(f"||phi||_X is {rel} the best known bound R_hat = {best['R_hat']:.6g}"

@@ -121,3 +121,25 @@ def test_segment_norm_of_a_constant_window_is_the_constant_norm(tmp_path, space)
     w = np.full((21, 1), -0.3)
     assert sink._segment_norm(w) == pytest.approx(float(norm.of_constant(w[:1])[0]),
                                                   rel=1e-14)
+
+
+def test_roa_test_takes_the_bound_of_a_sweep_at_the_studys_value(roa, tmp_path):
+    """A sweep file's bound at the study's own delta (the cos family's basin edge, between
+    0.1940 and 0.1946 by the method of steps above); a sweep without that value says so
+    instead of "none"."""
+    base = ENSO % "pc" + "sweep: {parameter: delta, values: [%s]}\n"
+    path = tmp_path / "enso.yaml"
+    path.write_text(base % "0.5, 1.0")
+    sweep = roa("sweep", path, "-o", tmp_path / "sw.h5", "--no-secondary", "--quiet", "--json")
+    assert sweep.exit_code == 0, sweep.stderr
+    at_1 = [v for v in sweep.json["values"] if v["value"] == 1.0][0]
+    out = roa("test", path, "--phi", "T=-0.3", "--run", tmp_path / "sw.h5", "--json")
+    assert out.json["best_bound"]["R_hat"] == pytest.approx(
+        min(f["R_hat"] for f in at_1["families"].values()), rel=0, abs=0)
+    assert 0.1940 <= out.json["best_bound"]["R_hat"] <= 0.1946 + 1e-4
+    assert "delta = 1" in out.json["best_bound"]["source"]
+    path.write_text(base % "0.5, 0.8")
+    roa("sweep", path, "-o", tmp_path / "sw2.h5", "--no-secondary", "--quiet")
+    text = roa("test", path, "--phi", "T=-0.3", "--run", tmp_path / "sw2.h5")
+    assert "best known bound: none in" in text.stdout
+    assert "its sweep over delta has no value at the study's delta = 1" in text.stdout
